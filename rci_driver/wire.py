@@ -435,7 +435,10 @@ class Layout:
                 raise WireError(f"missing field {f.name!r}")
             v = values[f.name]
             if f.count == 1:
-                flat.append(v)
+                try:
+                    flat.append(float(np.asarray(v).item()) if f.code == "d" else int(v))
+                except (TypeError, ValueError):
+                    raise WireError(f"field {f.name!r}: {v!r} is not a single number") from None
             else:
                 seq = list(np.asarray(v, dtype=float).ravel()) if f.code == "d" else list(v)
                 if len(seq) != f.count:

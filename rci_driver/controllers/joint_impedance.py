@@ -1,0 +1,45 @@
+"""joint_impedance: joint targets as joint_position, under the robot's joint impedance control.
+
+The stiffness parameter is sent with SetJointImpedance before StartMove (and again on a hand-over
+between two joint_impedance runs). Targets on `~/joint_impedance/command` (Float64MultiArray) or
+`~/joint_impedance/joint_state` (JointState), followed online within the limits.
+"""
+
+from __future__ import annotations
+
+from rci_driver import wire
+
+from .base import CommandTopic, ParameterSpec, TopicContext, from_joint_state, joint_positions
+from .joint_position import JointPosition
+
+
+class JointImpedance(JointPosition):
+    name = "joint_impedance"
+    description = "joint targets under joint impedance control (stiffness sent at start)"
+    controller_mode = wire.ControllerMode.JOINT_IMPEDANCE
+    motion_mode = wire.StartMotionMode.JOINT_POSITION
+    parameters = {
+        "speed_factor": JointPosition.parameters["speed_factor"],
+        "stiffness": ParameterSpec(list, lambda s: s.joint_impedance_max * 0.5, 0.0,
+                                   lambda s: s.joint_impedance_max, "joint stiffness sent with "
+                                   "SetJointImpedance", length="n", unit="Nm/rad"),
+    }
+
+    @classmethod
+    def on_start(cls, robot, params: dict) -> None:
+        robot.set_joint_impedance(params["stiffness"])
+
+    @classmethod
+    def command_topics(cls, ctx: TopicContext) -> list[CommandTopic]:
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        spec = ctx.spec
+        return [
+            CommandTopic(Float64MultiArray, f"~/{cls.name}/command",
+                         lambda m: joint_positions(spec, "data", m.data),
+                         description="n joint positions (equilibrium), rad"),
+            CommandTopic(JointState, f"~/{cls.name}/joint_state",
+                         lambda m: from_joint_state(spec, m, ctx.joint_names),
+                         description="joint positions by name, rad"),
+        ]

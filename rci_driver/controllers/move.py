@@ -1,0 +1,64 @@
+"""move_joints / move_cartesian: one rest-to-rest move, run by the MoveJoints / MoveCartesian
+actions (not selectable with switch_controller).
+
+params: `goal` (n joint positions, or 16 row-major pose values), `speed_factor` (0, 1], and for
+move_cartesian `elbow` (rad; NaN = free, 7-joint arms only). The move ends with MotionFinished;
+the loop then brings the arm to rest and the node sends StopMove.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rci_driver import wire
+from rci_driver.loop import MotionFinished, OutputKind
+from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
+
+from .base import ControllerPlugin
+
+
+class MoveJoints(ControllerPlugin):
+    name = "move_joints"
+    description = "one joint move (JointMotionGenerator); used by the move_joints action"
+    controller_mode = wire.ControllerMode.JOINT_POSITION
+    motion_mode = wire.StartMotionMode.JOINT_POSITION
+    kind = OutputKind.JOINT
+    selectable = False
+
+    def __init__(self, spec, params, setpoint) -> None:
+        super().__init__(spec, params, setpoint)
+        self.generator = JointMotionGenerator(spec, params["speed_factor"], params["goal"])
+
+    def start(self, state) -> None:
+        self.generator.start(state.q.copy())
+
+    def update(self, state, dt):
+        q, done = self.generator.step()
+        return MotionFinished(q) if done else q
+
+
+class MoveCartesian(ControllerPlugin):
+    name = "move_cartesian"
+    description = "one straight-line TCP move (CartesianMotionGenerator); used by the " \
+                  "move_cartesian action"
+    controller_mode = wire.ControllerMode.CARTESIAN_POSITION
+    motion_mode = wire.StartMotionMode.CARTESIAN_POSITION
+    kind = OutputKind.CARTESIAN
+    selectable = False
+
+    def __init__(self, spec, params, setpoint) -> None:
+        super().__init__(spec, params, setpoint)
+        goal = np.asarray(params["goal"], dtype=float).reshape(4, 4)
+        self.generator = CartesianMotionGenerator(spec, params["speed_factor"], goal)
+        elbow = float(params.get("elbow", math.nan))
+        self.psi = elbow if math.isfinite(elbow) and spec.has_elbow else None
+
+    def start(self, state) -> None:
+        self.generator.start(state.toolTobase_pos_m.copy())
+
+    def update(self, state, dt):
+        pose, done = self.generator.step()
+        out = (pose, self.psi) if self.psi is not None else pose
+        return MotionFinished(out) if done else out

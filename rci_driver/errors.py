@@ -1,0 +1,86 @@
+"""The client's exceptions: one base class, and one subclass per way a call can fail.
+
+Every message says what to look at (the argument and its range, the controller's status in
+words, the address that did not answer), because a robot driver's user is usually in front of
+the arm, not the code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from rci_driver import wire
+
+# The vendor's spelling where the plain CamelCase of the enum name differs from it.
+_TITLES = {wire.Command.SET_DO: "SetDO", wire.Command.GET_DI_STATE: "GetDIState"}
+
+
+def command_title(command: wire.Command) -> str:
+    """SET_MOTOR_POWER -> 'SetMotorPower' (the vendor's name of the command)."""
+    command = wire.Command(command)
+    return _TITLES.get(command) or "".join(w.capitalize() for w in command.name.split("_"))
+
+
+class RciError(Exception):
+    """Base class of every error raised by the RCI client."""
+
+
+class ArgumentError(RciError, ValueError):
+    """A command argument refused before anything was sent (the vendor client would clamp it).
+
+    `argument` names the parameter, `index` the element (None for a scalar or the whole value),
+    `value` the offending value, `allowed` the allowed range or values in words.
+    """
+
+    def __init__(self, argument: str, value, allowed: str, index: int | None = None,
+                 problem: str = "is out of range", detail: str | None = None) -> None:
+        self.argument = argument
+        self.index = index
+        self.value = value
+        self.allowed = allowed
+        where = argument if index is None else f"{argument}[{index}]"
+        # `detail` replaces "= value problem" where the value itself says little (a shape, ...)
+        self.problem = detail if detail is not None else f"= {value!r} {problem}"
+        super().__init__(f"{where} {self.problem}; allowed: {allowed}")
+
+
+class CommandRejected(RciError):
+    """The controller answered a command with a failure status."""
+
+    def __init__(self, command: wire.Command, status: int, text: str | None = None) -> None:
+        self.command = wire.Command(command)
+        self.status = int(status)
+        self.text = text if text is not None else wire.status_text(self.command, self.status)
+        title = command_title(self.command)
+        super().__init__(f"{title} rejected: {self.text} (status {self.status})")
+
+
+class CommandTimeout(RciError):
+    """No reply (or no expected state) arrived in time; the connection may still be usable."""
+
+
+class NotConnected(RciError):
+    """The controller is not reachable: no TCP connection (a lost one is closed), or no state
+    stream on UDP."""
+
+
+class ProtocolError(RciError):
+    """The controller sent bytes that are not valid RCI (the TCP stream cannot be trusted after)."""
+
+
+class ControlError(RciError):
+    """Real-time control stopped: the controller reported error bits (or the loop gave up).
+
+    `error_bits` are the names of the set bits (wire.ERROR_NAMES); `log` holds the last states
+    and commands before the error (the real-time loop fills it, up to 50 of each), for post-mortem.
+    """
+
+    def __init__(self, error_bits: Sequence[str], log: Sequence = (), message: str = "") -> None:
+        self.error_bits = list(error_bits)
+        self.log = list(log)
+        if self.error_bits:
+            text = "control stopped by the controller: " + ", ".join(self.error_bits)
+            text = f"{message}: {text}" if message else text
+        else:
+            text = message or "control stopped (no error bit set)"
+        super().__init__(text)

@@ -1,0 +1,328 @@
+"""The 1 kHz cycle: receive a state, ask the controller, shape the answer, send it.
+
+Semantics follow the vendor client (rci-wire.md section 6) where they are safe, and are stricter
+where they are not:
+* every command carries the message_id of the state it answers;
+* no state within the timeout: the last command is sent again with the same id (the vendor calls
+  its callback again instead; re-sending the same bytes cannot produce a double step);
+* any error bit: the loop stops and raises ControlError with the bits by name and the last 50
+  states and commands;
+* every output is shaped (NaN refused, soft limits, velocity/acceleration/jerk, low-pass) so it
+  cannot trip a limit reflex; a callback that raises or returns garbage is replaced by the
+  shaper's `hold()` (a jerk-limited stop), and by policy either stops the loop or goes on; one
+  that overruns its budget is counted (its output still goes out: an OS preemption is not its
+  fault), and one that overruns `late_limit` cycles in a row is treated as a fault;
+* a finished motion is brought to rest by the shaper before the loop returns (the manual requires
+  zero velocity and acceleration at the end), then the caller sends StopMove.
+Nothing here logs, locks or allocates per cycle beyond small numpy temporaries.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from . import wire
+from .errors import ControlError, NotConnected
+from .shaping import CartesianShaper, JointShaper, ShapingConfig, ShapingError, TorqueShaper
+from .spec import RobotSpec
+
+
+class OutputKind(Enum):
+    JOINT = "joint"  # n joint positions (joint position and joint impedance control)
+    CARTESIAN = "cartesian"  # a 4x4 TCP pose, optionally with an elbow angle
+    TORQUE = "torque"  # n joint torques on top of the robot's gravity compensation
+
+
+KIND_OF_CONTROLLER = {
+    wire.ControllerMode.JOINT_POSITION: OutputKind.JOINT,
+    wire.ControllerMode.JOINT_IMPEDANCE: OutputKind.JOINT,
+    wire.ControllerMode.CARTESIAN_POSITION: OutputKind.CARTESIAN,
+    wire.ControllerMode.CARTESIAN_IMPEDANCE: OutputKind.CARTESIAN,
+    wire.ControllerMode.TORQUE: OutputKind.TORQUE,
+}
+
+
+class MotionFinished:
+    """Wrap a callback's last output to end the motion (the SDK's MotionFinished)."""
+
+    __slots__ = ("output",)
+
+    def __init__(self, output) -> None:
+        self.output = output
+
+
+class Controller:
+    """What the loop runs each cycle. Subclass, or use `CallbackController` for a function.
+
+    `update` returns joint positions (n), a 4x4 pose or (pose, psi), or joint torques (n), by
+    `kind`; or MotionFinished(output) to end the motion.
+    """
+
+    name = "controller"
+    kind = OutputKind.JOINT
+
+    def start(self, state: wire.RobotState) -> None:
+        """Called once with the first state, before the first update."""
+
+    def update(self, state: wire.RobotState, dt: float):
+        raise NotImplementedError
+
+
+class CallbackController(Controller):
+    """A plain function `callback(state, dt) -> output` as a Controller."""
+
+    def __init__(self, callback: Callable, kind: OutputKind, name: str = "callback") -> None:
+        self.callback = callback
+        self.kind = kind
+        self.name = name
+
+    def update(self, state, dt):
+        return self.callback(state, dt)
+
+
+class LoopPolicy(Enum):
+    STOP = "stop"  # a controller fault brings the arm to rest, then the loop raises
+    HOLD = "hold"  # a controller fault holds this cycle; the loop goes on calling it
+
+
+@dataclass
+class LoopConfig:
+    shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    state_timeout: float = 0.001  # s without a state before the last command is re-sent
+    lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
+    late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
+    late_limit: int = 20  # consecutive late cycles that make the controller faulty
+    on_controller_error: LoopPolicy = LoopPolicy.STOP
+    log_length: int = 50
+    stats_length: int = 1 << 16
+
+
+class CycleStats:
+    """Response times (state received -> command sent) and fault counters, preallocated."""
+
+    def __init__(self, length: int) -> None:
+        self.response_ns = np.zeros(length, dtype=np.int64)
+        self.count = 0
+        self.resends = 0
+        self.controller_errors = 0
+        self.late = 0
+        self.refused = 0  # outputs the shaper refused (NaN, wrong length)
+        self.last_fault = ""  # what the controller did wrong last (not written per cycle)
+
+    def add(self, ns: int) -> None:
+        self.response_ns[self.count % len(self.response_ns)] = ns
+        self.count += 1
+
+    def percentiles(self) -> dict:
+        """p50/p99/p99.9/max in seconds over the retained window (not for the hot path)."""
+        n = min(self.count, len(self.response_ns))
+        if n == 0:
+            return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0, "samples": 0}
+        r = self.response_ns[:n] * 1e-9
+        p = np.percentile(r, [50, 99, 99.9])
+        return {"p50": p[0], "p99": p[1], "p999": p[2], "max": float(r.max()), "samples": n}
+
+    def summary(self) -> dict:
+        return {"cycles": self.count, "resends": self.resends,
+                "controller_errors": self.controller_errors, "late": self.late,
+                "refused": self.refused, "last_fault": self.last_fault,
+                "response": self.percentiles()}
+
+
+class RealtimeLoop:
+    """Runs one motion: `run(controller)` returns when it finished, or raises."""
+
+    def __init__(self, udp, spec: RobotSpec, config: LoopConfig | None = None,
+                 on_cycle: Callable[[bool], None] | None = None) -> None:
+        """`on_cycle(sent)` runs after each cycle's send (sent=False on a state timeout): the
+        hook through which a host publishes snapshots; it must be as cheap as the cycle."""
+        self.udp = udp
+        self.spec = spec
+        self.config = config or LoopConfig()
+        self.packing = wire.JointPacking(spec.wire_slots)
+        self.stats = CycleStats(self.config.stats_length)
+        self._state = wire.new_state()
+        self._view = wire.RobotState(self._state, self.packing)
+        self._cmd = wire.new_command()
+        n = self.config.log_length
+        self._state_log = np.zeros(n, dtype=wire.STATE_DTYPE)
+        self._cmd_log = np.zeros(n, dtype=wire.COMMAND_DTYPE)
+        self._log_count = 0
+        self.stop_requested = False
+        self.on_cycle = on_cycle
+        self.controller: Controller | None = None
+        self._next: Controller | None = None
+
+    # -- the log of the last cycles, for ControlError -------------------------------------
+    def _log(self) -> None:
+        i = self._log_count % len(self._state_log)
+        self._state_log[i] = self._state
+        self._cmd_log[i] = self._cmd
+        self._log_count += 1
+
+    def recent(self) -> list[tuple[wire.RobotState, np.ndarray]]:
+        """The last states and the commands that answered them, oldest first."""
+        n = len(self._state_log)
+        count = min(self._log_count, n)
+        start = self._log_count - count
+        out = []
+        for k in range(start, self._log_count):
+            i = k % n
+            out.append((wire.RobotState(self._state_log[i].copy(), self.packing),
+                        self._cmd_log[i].copy()))
+        return out
+
+    @property
+    def state(self) -> wire.RobotState:
+        """The newest state (a view; valid until the next cycle)."""
+        return self._view
+
+    # -- shaping per kind -------------------------------------------------------------------
+    def _make_shaper(self, kind: OutputKind):
+        cfg = self.config.shaping
+        if kind is OutputKind.JOINT:
+            s = JointShaper(self.spec, cfg)
+            s.reset(self._view.q.copy())
+        elif kind is OutputKind.CARTESIAN:
+            s = CartesianShaper(self.spec, cfg)
+            s.reset(self._view.toolTobase_pos_m.copy())
+        else:
+            s = TorqueShaper(self.spec, cfg)
+            s.reset()
+        return s
+
+    def _fill(self, kind: OutputKind, shaped, psi) -> None:
+        """Write the shaped output into the command record as rci-wire.md section 5 says."""
+        cmd = self._cmd
+        cmd["message_id"] = self._state["message_id"]
+        if kind is OutputKind.JOINT:
+            self.packing.pack(cmd["q_c"], shaped)
+            cmd["toolTobase_pos_c"] = self._state["toolTobase_pos_m"]
+        elif kind is OutputKind.CARTESIAN:
+            cmd["q_c"] = self._state["q"]
+            cmd["toolTobase_pos_c"] = np.ravel(shaped)
+            if psi is None:
+                cmd["psi_valid"] = 0
+                cmd["psi_c"] = 0.0
+            else:
+                cmd["psi_valid"] = 1
+                cmd["psi_c"] = psi
+        else:
+            self.packing.pack(cmd["tau_c"], shaped)
+
+    def replace(self, controller: Controller) -> None:
+        """Hand over to `controller` at the next cycle, seeded from the measured state and
+        through the same shaper (so no jump). It must produce the same kind of output."""
+        if self.controller is not None and controller.kind is not self.controller.kind:
+            raise ValueError(f"{controller.name} outputs {controller.kind.value}, the running "
+                             f"{self.controller.name} outputs {self.controller.kind.value}")
+        self._next = controller
+
+    def _fault(self, what: str) -> None:
+        self.stats.controller_errors += 1
+        self.stats.last_fault = what
+
+    # -- the cycle --------------------------------------------------------------------------
+    def _receive(self, timeout: float) -> bool:
+        return self.udp.recv_state(self._state, timeout)
+
+    def wait_first_state(self) -> wire.RobotState:
+        """Discard queued states and wait for a fresh one (avoids the vendor's stale burst)."""
+        self.udp.drain()
+        if not self._receive(self.config.lost_timeout * 10):
+            raise NotConnected("no RobotState from the controller while starting control")
+        return self._view
+
+    def _check_errors(self) -> None:
+        errors = self._state["errors"]
+        if errors.any():
+            raise ControlError(wire.error_names(errors), self.recent())
+
+    def run(self, controller: Controller) -> wire.RobotState:
+        """Run `controller` until it finishes, `stop_requested` is set, or an error stops it."""
+        cfg = self.config
+        cycle = self.spec.cycle_time
+        self.wait_first_state()
+        self._check_errors()
+        kind = controller.kind
+        shaper = self._make_shaper(kind)
+        self._cmd[...] = 0
+        self.controller = controller
+        controller.start(self._view)
+        last_id = int(self._state["message_id"])
+        finishing = False
+        late_run = 0
+        failed: BaseException | None = None
+        perf = time.perf_counter_ns
+        t_state = perf()
+        while True:
+            if not self._receive(cfg.state_timeout):
+                if perf() - t_state > cfg.lost_timeout * 1e9:
+                    raise NotConnected(
+                        f"no RobotState for {cfg.lost_timeout * 1000:.0f} ms during control")
+                if self.stats.count:
+                    self.udp.send_command(self._cmd)  # same id, same bytes
+                    self.stats.resends += 1
+                if self.on_cycle is not None:
+                    self.on_cycle(False)
+                continue
+            t_state = perf()
+            self._check_errors()
+            if self._next is not None:
+                controller, self._next = self._next, None
+                self.controller = controller
+                controller.start(self._view)
+            mid = int(self._state["message_id"])
+            dt = (mid - last_id) * cycle if mid > last_id else cycle
+            last_id = mid
+            psi = None
+            if finishing or self.stop_requested:
+                resting = failed or self.stop_requested or kind is OutputKind.TORQUE
+                shaped = shaper.hold() if resting else shaper.shape(target)
+                finishing = True
+            else:
+                try:
+                    out = controller.update(self._view, dt)
+                    if isinstance(out, MotionFinished):
+                        out = out.output
+                        finishing = True
+                    if kind is OutputKind.CARTESIAN and isinstance(out, tuple):
+                        out, psi = out
+                    if perf() - t_state > cfg.late_budget * 1e9:
+                        self.stats.late += 1
+                        late_run += 1
+                        if late_run >= cfg.late_limit:
+                            raise TimeoutError(f"{controller.name} took longer than "
+                                               f"{cfg.late_budget * 1e3:.1f} ms in {late_run} "
+                                               "cycles in a row")
+                    else:
+                        late_run = 0
+                    shaped = shaper.shape(out)
+                    target = out
+                except ShapingError as e:
+                    self.stats.refused += 1
+                    self._fault(f"{controller.name}: {e}")
+                    shaped = shaper.hold()
+                    failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
+                except Exception as e:  # noqa: BLE001 - a controller fault must not reach the robot
+                    self._fault(f"{controller.name} raised {type(e).__name__}: {e}")
+                    shaped = shaper.hold()
+                    failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
+                if failed:
+                    finishing = True
+            self._fill(kind, shaped, psi)
+            self.udp.send_command(self._cmd)
+            self.stats.add(perf() - t_state)
+            self._log()
+            if self.on_cycle is not None:
+                self.on_cycle(True)
+            if finishing and shaper.at_rest():
+                break
+        if failed is not None:
+            raise ControlError([], self.recent(), message=self.stats.last_fault) from failed
+        return self._view

@@ -1,0 +1,143 @@
+"""Entry point: `ros2 run rci_driver driver` / `python -m rci_driver.node [--ros-args ...]`.
+
+Declares every parameter (defaults from config/driver.yaml, then each plugin's own), checks them,
+connects, and spins a SingleThreadedExecutor (blocking work is offloaded to threads; the
+EventsExecutor of this rclpy did not run action goals). Exit status: 0 after a normal shutdown,
+2 for a bad parameter, 1 when the robot cannot be reached.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from rci_driver.controllers.registry import discover
+from rci_driver.errors import ArgumentError, RciError
+from rci_driver.spec import load_spec
+
+from . import params as P
+
+
+def declare(node: Node) -> tuple[dict, dict, dict]:
+    """(checked config, plugins, {plugin: checked parameters}); ConfigError on a bad value."""
+    defaults = P.load_defaults()
+    desc = {n: r.description for n, r in P.SCHEMA.items()}
+    any_type = {}
+    for name, value in defaults.items():
+        if name.startswith(P.CONTROLLER_PREFIX):
+            continue
+        any_type[name] = _declare(node, name, value, desc.get(name, ""))
+    values = {n: node.get_parameter(n).value for n in any_type}
+    cfg = P.check(values)
+    spec = load_spec(cfg["robot_model"])
+    plugins, problems = discover()
+    for name, why in problems.items():
+        node.get_logger().error(f"controller plugin {name} not loaded: {why}")
+    plugin_params = {}
+    for name, info in plugins.items():
+        raw = {}
+        for pname, ps in info.cls.parameters.items():
+            full = f"{P.CONTROLLER_PREFIX}{name}.{pname}"
+            default = defaults.get(full, ps.default_for(spec))
+            _declare(node, full, default, ps.describe(spec))
+            raw[pname] = node.get_parameter(full).value
+        try:
+            plugin_params[name] = info.cls.check_parameters(spec, raw, f"controllers.{name}.")
+        except ArgumentError as e:
+            raise P.ConfigError(f"parameter {e}") from None
+    declared = set(node._parameters)
+    for name in getattr(node, "_parameter_overrides", {}):
+        if name not in declared and name != "use_sim_time":
+            node.get_logger().warn(f"parameter {name!r} is not a parameter of rci_driver "
+                                   "(ignored; see config/driver.yaml)")
+    return cfg, plugins, plugin_params
+
+
+def _declare(node: Node, name: str, value, description: str):
+    d = ParameterDescriptor(description=description, dynamic_typing=True)
+    return node.declare_parameter(name, value, d)
+
+
+def controller_values(node: Node, plugins: dict):
+    def values(name: str) -> dict:
+        cls = plugins[name].cls
+        return {p: node.get_parameter(f"{P.CONTROLLER_PREFIX}{name}.{p}").value
+                for p in cls.parameters}
+    return values
+
+
+def on_set(node: Node, plugins: dict, driver_ref: list):
+    spec_cache = {}
+
+    def check(parameters) -> SetParametersResult:
+        for p in parameters:
+            try:
+                if p.name in P.DYNAMIC:
+                    P.check_rate(p.name, p.value)
+                elif p.name.startswith(P.CONTROLLER_PREFIX):
+                    plugin, _, pname = p.name[len(P.CONTROLLER_PREFIX):].partition(".")
+                    if plugin not in plugins or pname not in plugins[plugin].cls.parameters:
+                        raise ArgumentError(p.name, p.value, "a declared plugin parameter",
+                                            problem="is unknown")
+                    spec = spec_cache.setdefault("spec", driver_ref[0].spec)
+                    plugins[plugin].cls.parameters[pname].check(p.name, p.value, spec)
+                else:
+                    return SetParametersResult(successful=False, reason=(
+                        f"{p.name} takes effect at start only; restart the node to change it"))
+            except ArgumentError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+        return SetParametersResult(successful=True)
+
+    def apply(parameters) -> None:
+        for p in parameters:
+            if p.name in P.DYNAMIC and driver_ref:
+                driver_ref[0].rates[p.name] = float(p.value)
+
+    return check, apply
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = Node(P.NODE_NAME)
+    log = node.get_logger()
+    executor = SingleThreadedExecutor()
+    driver = None
+    code = 0
+    try:
+        cfg, plugins, plugin_params = declare(node)
+        from .driver import Driver
+
+        ref: list = []
+        check, apply = on_set(node, plugins, ref)
+        driver = Driver(node, cfg, plugins, plugin_params, executor,
+                        controller_values(node, plugins))
+        ref.append(driver)
+        node.add_on_set_parameters_callback(check)
+        node.add_post_set_parameters_callback(apply)
+        executor.add_node(node)
+        log.info(f"rci_driver ready: {len(plugins)} controller plugins "
+                 f"({', '.join(plugins)}); services under {node.get_fully_qualified_name()}/")
+        executor.spin()
+    except P.ConfigError as e:
+        log.fatal(str(e))
+        code = 2
+    except RciError as e:
+        log.fatal(f"cannot start: {e}")
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if driver is not None:
+            driver.close()
+        executor.shutdown(0.5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

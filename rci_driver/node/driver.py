@@ -1,0 +1,309 @@
+"""The driver: parameters -> real-time process + TCP Robot -> topics, services, actions.
+
+Process layout: this (node) process owns the TCP connection (a Robot with no UDP socket of its
+own: its states come from the real-time process's snapshot) and ROS; the RealtimeProcess child
+owns UDP and runs the 1 kHz loop and the controllers. Threads here: the executor (services,
+actions, command topics), the publisher (state topics, diagnostics), the IO poller (digital
+inputs, motor power, safety stop over TCP at io_rate), the controller event thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from rci_driver import wire
+from rci_driver.errors import RciError
+from rci_driver.loop import LoopConfig, LoopPolicy
+from rci_driver.robot import Robot
+from rci_driver.rtprocess import RealtimeProcess
+from rci_driver.shaping import ShapingConfig
+from rci_driver.spec import load_spec
+from rci_msgs.msg import ControllerState, IOState
+
+from . import diagnostics
+from .actions import Actions
+from .commands import CommandRouter
+from .manager import ControllerManager
+from .params import RATES
+from .publishers import StatePublisher
+from .services import Services
+from .status import StatusReader
+
+LOG_CAPACITY = 16384  # cycles of the loop's log ring (16 s at 1 kHz)
+
+
+def latched_qos() -> QoSProfile:
+    return QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Driver:
+    def __init__(self, node, cfg: dict, plugins: dict, plugin_params: dict, executor,
+                 controller_values) -> None:
+        self.node = node
+        self.cfg = cfg
+        self.log = node.get_logger()
+        self.plugins = plugins
+        self.plugin_params = plugin_params
+        self.controller_values = controller_values  # name -> current ROS parameter values
+        self.spec = load_spec(cfg["robot_model"])
+        self.joint_names = [f"{cfg['joint_prefix']}joint{i + 1}" for i in range(self.spec.n)]
+        self.rates = {k: float(cfg[k]) for k in RATES}
+        self.motor_power: bool | None = None
+        self.safety_stop: int | None = None
+        self.di = [False] * len(wire.DigitalInput)
+        self.do = [False] * len(wire.DigitalOutput)
+        self.dropped = 0
+        self._dropped_reported = 0
+        self.last_drop = ""
+        self._model = None
+        self._tcp_pose = np.eye(4)
+        self._closed = threading.Event()
+        self._io_lock = threading.Lock()
+        self.rtp = None
+        self.robot = None
+        try:
+            self._connect()
+            self._build(executor)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- start-up -------------------------------------------------------------------------------
+    def _connect(self) -> None:
+        c = self.cfg
+        loop = LoopConfig(shaping=ShapingConfig(cutoff_hz=c["realtime.cutoff_hz"]),
+                          on_controller_error=LoopPolicy(c["realtime.on_controller_error"]))
+        cpu = c["realtime.cpu"]
+        self.rtp = RealtimeProcess(c["robot_model"], c["robot_address"], c["robot_port"],
+                                   c["local_address"], c["local_port"], c["realtime.priority"],
+                                   None if cpu < 0 else cpu, LOG_CAPACITY, loop)
+        self.realtime = self.rtp.start()
+        rt = self.realtime
+        sched = f"SCHED_FIFO {rt['priority']}" if rt["fifo"] else "normal"
+        kernel = "PREEMPT_RT" if rt["kernel_realtime"] else rt["kernel_preempt"]
+        text = f"real-time loop: {sched} scheduling, kernel {kernel}"
+        if rt["problem"]:
+            self.log.warn(f"{text}; {rt['problem']} (commands may be late: see diagnostics)")
+        else:
+            self.log.info(text)
+        self.reader = StatusReader(self.rtp)
+        self.robot = Robot(c["robot_address"], c["robot_port"], model=c["robot_model"],
+                           tcp_timeout=c["tcp_timeout"], state_timeout=c["state_timeout"],
+                           state_source=self.reader.state)
+        self.log.info(f"connected to the {c['robot_model']} at {c['robot_address']}:"
+                      f"{c['robot_port']} (state on {c['local_address']}:{c['local_port']})")
+        self._apply_at_connect()
+        if c["motor_power_at_start"]:
+            self.robot.set_motor_power(True)
+
+    def _apply_at_connect(self) -> None:
+        c, r = self.cfg, self.robot
+        a = "at_connect."
+        if c[a + "collision.apply"]:
+            r.set_collision_behavior(c[a + "collision.thresholds"])
+        if c[a + "joint_impedance.apply"]:
+            r.set_joint_impedance(c[a + "joint_impedance.stiffness"])
+        if c[a + "cartesian_impedance.apply"]:
+            r.set_cartesian_impedance(c[a + "cartesian_impedance.stiffness"])
+        if c[a + "tcp.apply"]:
+            from rci_driver.model import xyz_quat_to_pose
+
+            T = xyz_quat_to_pose(c[a + "tcp.position"], c[a + "tcp.orientation"])
+            r.set_coor(T)
+            self._tcp_pose = T
+        if c[a + "load.apply"]:
+            r.set_load(c[a + "load.mass"], c[a + "load.center"], c[a + "load.inertia"])
+        if c[a + "filters.apply"]:
+            f = a + "filters."
+            r.set_filters(c[f + "joint_position_hz"], c[f + "cartesian_position_hz"],
+                          c[f + "torque_hz"])
+            r.set_torque_filter_cut_off_frequency(c[a + "filters.torque_sensor_hz"])
+
+    def _build(self, executor) -> None:
+        node = self.node
+        self.pub_controller = node.create_publisher(ControllerState, "controller_state", 10)
+        self.pub_io = node.create_publisher(IOState, "io", 10)
+        self.pub_safety = node.create_publisher(String, "safety_stop", latched_qos())
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.pub_diag = node.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.manager = ControllerManager(self.robot, self.rtp, self.plugins, self.state,
+                                         self.publish_controller_state,
+                                         lambda t: self.log.error(t))
+        frames = {"base": self.cfg["base_frame"], "tcp": self.cfg["tcp_frame"],
+                  "fc": self.cfg["fc_frame"]}
+        self.publisher = StatePublisher(node, self.rtp, self.spec.model, self.joint_names,
+                                        frames, self.rates, latched_qos(), self.publish_periodic,
+                                        lambda: (self.motor_power, self.safety_stop),
+                                        self._error_onset)
+        self.commands = CommandRouter(self)
+        self.services = Services(self, executor)
+        self.actions = Actions(self, executor)
+        self._io_thread = threading.Thread(target=self._io_loop, name="rci-io", daemon=True)
+        self._poll_status()
+        self.publish_controller_state()
+        self.publisher.start()
+        self._io_thread.start()
+        name = self.cfg["controller"]
+        if name:
+            try:
+                _, what = self.manager.switch(name, self.controller_values(name))
+                self.log.info(what)
+            except (RciError, ValueError) as e:
+                self.log.error(f"initial controller {name!r} not started: {e}")
+
+    # -- shared helpers -------------------------------------------------------------------------
+    def state(self) -> wire.RobotState | None:
+        return self.reader.state()
+
+    def model(self):
+        """A RobotModel with the current TCP (node side: IK checks of Cartesian goals)."""
+        if self._model is None:
+            from rci_driver.model import RobotModel
+
+            self._model = RobotModel(self.spec)
+            self._model.set_tcp(self._tcp_pose)
+        return self._model
+
+    def model_tcp(self, T) -> None:
+        self._tcp_pose = np.asarray(T, dtype=float)
+        if self._model is not None:
+            self._model.set_tcp(self._tcp_pose)
+
+    def drop(self, why: str) -> None:
+        self.dropped += 1
+        self.last_drop = why
+        self.log.warn(f"command dropped: {why}", throttle_duration_sec=2.0)
+
+    def _error_onset(self) -> None:
+        self.manager.note_error(bool(self.motor_power))
+
+    # -- IO and TCP status polling --------------------------------------------------------------
+    def _poll_status(self) -> None:
+        r = self.robot
+        di = [r.get_di(s) for s in wire.DigitalInput]
+        power = r.get_motor_state()
+        stop = int(r.get_safety_stop_state())
+        changed = stop != self.safety_stop
+        self.motor_power = power
+        self.safety_stop = stop
+        with self._io_lock:
+            io_changed = di != self.di
+            self.di = di
+        if changed:
+            self._publish(self.pub_safety, String(data=wire.SafetyStopState(stop).name))
+        return io_changed
+
+    def _io_loop(self) -> None:
+        while not self._closed.is_set():
+            rate = self.rates.get("io_rate", 0.0)
+            if rate <= 0:
+                self._closed.wait(0.1)
+                continue
+            t0 = time.monotonic()
+            if not self.robot.tcp.connected:
+                self._reconnect()
+                continue
+            try:
+                self._poll_status()
+                self.publish_io()
+            except RciError as e:
+                self.log.error(f"polling the controller over TCP: {e}", throttle_duration_sec=5.0)
+            except Exception as e:  # noqa: BLE001 - keep polling; stop quietly at shutdown
+                if not self.node.context.ok():
+                    return
+                self.log.error(f"IO polling: {type(e).__name__}: {e}", throttle_duration_sec=5.0)
+            self._closed.wait(max(0.0, t0 + 1.0 / rate - time.monotonic()))
+
+    def _reconnect(self) -> None:
+        """The controller closed TCP (a reboot, a cable): try again once a second."""
+        try:
+            self.robot.reconnect()
+            self.log.info("TCP connection to the controller restored")
+        except RciError as e:
+            self.log.warn(f"TCP connection lost; retrying: {e}", throttle_duration_sec=10.0)
+            self._closed.wait(1.0)
+
+    def io_output(self, index: int, state: bool) -> None:
+        with self._io_lock:
+            self.do[index] = state
+        self.publish_io()
+
+    def publish_io(self) -> None:
+        msg = IOState()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        with self._io_lock:
+            msg.digital_inputs = list(self.di)
+            msg.digital_outputs = list(self.do)
+        msg.input_names = [m.name for m in wire.DigitalInput]
+        msg.output_names = [m.name for m in wire.DigitalOutput]
+        self._publish(self.pub_io, msg)
+
+    def _publish(self, pub, msg) -> None:
+        """Publish unless the ROS context is already shut down (the driver closes after it)."""
+        if self.node.context.ok():
+            try:
+                pub.publish(msg)
+            except Exception as e:  # noqa: BLE001 - a race with shutdown
+                if self.node.context.ok():
+                    self.log.error(f"publishing on {pub.topic_name}: {e}")
+
+    # -- periodic reports -----------------------------------------------------------------------
+    def publish_controller_state(self) -> None:
+        m = getattr(self, "manager", None)
+        if m is None:
+            return
+        msg = ControllerState()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.name = m.current or ""
+        msg.status = m.status
+        msg.message = m.message
+        self._publish(self.pub_controller, msg)
+
+    def publish_periodic(self) -> None:
+        m, p = self.manager, self.publisher
+        try:
+            st = p.reader.read()
+        except TimeoutError:
+            st = None
+        since = self.dropped - self._dropped_reported
+        self._dropped_reported = self.dropped
+        inp = diagnostics.Inputs(
+            status=st, monitor=p.monitor, realtime=self.realtime, motor_power=self.motor_power,
+            safety_stop=self.safety_stop, controller=m.current or "", controller_status=m.status,
+            controller_message=m.message, dropped_commands=self.dropped, dropped_since_last=since,
+            last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
+            tcp_requests=self.robot.tcp._command_id,
+            hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}")
+        now = self.node.get_clock().now().to_msg()
+        self.pub_diag.publish(diagnostics.array(now, inp))
+        from rci_msgs.msg import LinkStatistics
+
+        ls = LinkStatistics()
+        ls.header.stamp = now
+        p.pub["link_statistics"].publish(diagnostics.link_statistics(ls, inp))
+        self.publish_controller_state()
+
+    # -- shutdown -------------------------------------------------------------------------------
+    def close(self) -> None:
+        self._closed.set()
+        for part in ("manager", "publisher", "commands"):
+            obj = getattr(self, part, None)
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception as e:  # noqa: BLE001 - close the rest anyway
+                    self.log.error(f"closing {part}: {e}")
+        if self.rtp is not None:
+            self.rtp.close()
+        if self.robot is not None:
+            self.robot.close()
+
+
+

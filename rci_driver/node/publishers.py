@@ -1,0 +1,180 @@
+"""The publishing thread: reads the real-time snapshot and publishes at the configured rates.
+
+A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from Python,
+notes/ros2-from-pypi.md). State topics are decimations of the 1 kHz stream: a topic at rate r is
+published on every k-th state, k = round(1000 / r), counted by message_id, so no state is sent
+twice and none is skipped at 1 kHz. The thread sleeps until the next state a topic needs is due.
+Stamps are the time the loop received the state (time.time() in the real-time process).
+Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from rci_driver import wire
+from rci_msgs.msg import LinkStatistics
+from rci_msgs.msg import RobotState as RobotStateMsg
+
+from . import convert
+from .status import LinkMonitor, StatusReader
+
+CYCLE = 0.001
+MONITOR_PERIOD = 0.2  # s between reads of the log ring
+
+
+class StatePublisher:
+    def __init__(self, node, rtp, model: str, joint_names: list[str], frames: dict,
+                 rates: dict[str, float], qos_latched, diagnostics_cb: Callable[[], None],
+                 tcp_status: Callable[[], tuple[bool | None, int | None]],
+                 on_error_onset: Callable[[], None]) -> None:
+        self.node = node
+        self.rtp = rtp
+        self.model = model
+        self.frames = frames
+        self.rates = rates  # shared dict, changed by parameter callbacks
+        self.reader = StatusReader(rtp)
+        self.monitor = LinkMonitor(rtp.ring)
+        self.diagnostics_cb = diagnostics_cb
+        self.tcp_status = tcp_status
+        self.on_error_onset = on_error_onset
+        self.pub = {
+            "joint_states": node.create_publisher(JointState, "joint_states", 10),
+            "robot_state": node.create_publisher(RobotStateMsg, "robot_state", 10),
+            "wrench": node.create_publisher(WrenchStamped, "wrench", 10),
+            "wrench_fc": node.create_publisher(WrenchStamped, "wrench_fc", 10),
+            "tcp_pose": node.create_publisher(PoseStamped, "tcp_pose", 10),
+            "robot_mode": node.create_publisher(String, "robot_mode", qos_latched),
+            "link_statistics": node.create_publisher(LinkStatistics, "link_statistics", 10),
+        }
+        self._js = JointState()
+        self._js.name = list(joint_names)
+        self._js.header.frame_id = frames["base"]
+        self._last_id = {k: -(10**9) for k in ("joint_states", "robot_state", "wrench", "tcp_pose")}
+        self._robot_mode: int | None = None
+        self._errors_seen = False
+        self.published = dict.fromkeys(self._last_id, 0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rci-publisher", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def _periods(self) -> dict[str, int]:
+        r = self.rates
+        out = {}
+        for topic in ("joint_states", "robot_state", "wrench", "tcp_pose"):
+            rate = r.get(topic + "_rate", 0.0)
+            if rate > 0:
+                out[topic] = max(1, round(1000.0 / rate))
+        return out
+
+    def _run(self) -> None:
+        next_diag = time.monotonic()
+        next_monitor = time.monotonic()
+        last_seen = -1
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_monitor:
+                next_monitor = now + MONITOR_PERIOD
+                self.monitor.update()
+            diag_rate = self.rates.get("diagnostics_rate", 0.0)
+            if diag_rate > 0 and now >= next_diag:
+                next_diag = now + 1.0 / diag_rate
+                try:
+                    self.diagnostics_cb()
+                except Exception as e:  # noqa: BLE001 - keep publishing states
+                    if not self.node.context.ok():
+                        return
+                    self.node.get_logger().error(f"diagnostics: {type(e).__name__}: {e}",
+                                                 throttle_duration_sec=10.0)
+            try:
+                st = self.reader.read()
+            except TimeoutError:
+                st = None
+            periods = self._periods()
+            wait = 0.01
+            if st is not None and st["t_state"]:
+                mid = int(st["state"]["message_id"])
+                if mid != last_seen:
+                    last_seen = mid
+                    try:
+                        self._publish(st, mid, periods)
+                    except Exception as e:  # noqa: BLE001 - at shutdown the context goes first
+                        if not self.node.context.ok():
+                            return
+                        self.node.get_logger().error(f"publishing: {type(e).__name__}: {e}",
+                                                     throttle_duration_sec=10.0)
+                if periods:
+                    due = min(self._last_id[t] + k for t, k in periods.items())
+                    ahead = max(1, due - mid)
+                    age = time.time() - float(st["t_state"])
+                    wait = max(0.0002, ahead * CYCLE - age + 0.0002)
+                    if not st["connected"]:
+                        wait = 0.01
+            wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
+            self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
+
+    def _publish(self, st, mid: int, periods: dict[str, int]) -> None:
+        state = wire.RobotState(st["state"], self.rtp.packing)
+        rec = st["state"]
+        mode = int(rec["robot_mode"])
+        if mode != self._robot_mode:
+            self._robot_mode = mode
+            self.pub["robot_mode"].publish(String(data=wire.RobotMode(mode).name))
+        errors = bool(rec["errors"].any())
+        if errors and not self._errors_seen:
+            self.on_error_onset()
+        self._errors_seen = errors
+        stamp = None
+        for topic, k in periods.items():
+            last = self._last_id[topic]
+            if mid - last < k and mid >= last:
+                continue
+            self._last_id[topic] = mid
+            stamp = stamp or convert.stamp(float(st["t_state"]))
+            getattr(self, "_" + topic)(state, st, stamp)
+            self.published[topic] += 1
+
+    def _joint_states(self, state, st, stamp) -> None:
+        msg = self._js
+        msg.header.stamp = stamp
+        convert.fill_joint_state(msg, state)
+        self.pub["joint_states"].publish(msg)
+
+    def _robot_state(self, state, st, stamp) -> None:
+        msg = RobotStateMsg()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.frames["base"]
+        power, stop = self.tcp_status()
+        convert.fill_robot_state(msg, state, self.model, bool(power), int(stop or 0),
+                                 bool(st["connected"]))
+        self.pub["robot_state"].publish(msg)
+
+    def _wrench(self, state, st, stamp) -> None:
+        rec = st["state"]
+        for topic, field, frame in (("wrench", "tau_ext_in_base", self.frames["base"]),
+                                    ("wrench_fc", "tau_ext_in_stiff", self.frames["fc"])):
+            msg = WrenchStamped()
+            msg.header.stamp = stamp
+            msg.header.frame_id = frame
+            convert.fill_wrench(msg, rec[field])
+            self.pub[topic].publish(msg)
+
+    def _tcp_pose(self, state, st, stamp) -> None:
+        msg = PoseStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.frames["base"]
+        convert.fill_pose(msg.pose, st["state"]["toolTobase_pos_m"].reshape(4, 4))
+        self.pub["tcp_pose"].publish(msg)

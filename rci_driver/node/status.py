@@ -1,0 +1,111 @@
+"""Reading the real-time process from the node: its status snapshot and its log ring.
+
+Each reader owns its buffer, so threads never share one (RealtimeProcess.status() reuses a single
+buffer). A snapshot read can collide with the child's write; it is retried a few times with a
+short sleep rather than failing (the child's write of a whole RobotState takes tens of µs).
+`LinkMonitor` walks the ring of every cycle the child handled and counts, during motion, the
+cycles not answered within a cycle time: message_id gaps and late responses.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+
+import numpy as np
+
+from rci_driver import wire
+from rci_driver.rtprocess import STATUS_DTYPE
+
+
+class StatusReader:
+    """A private copy of the child's status record; thread-safe."""
+
+    def __init__(self, rtp) -> None:
+        self._shm = rtp.status_shm
+        self._packing = rtp.packing
+        self.buf = np.zeros((), STATUS_DTYPE)
+        self._lock = threading.Lock()
+
+    def read(self) -> np.ndarray | None:
+        """The newest status (this reader's buffer: valid until its next read), or None before
+        the child wrote one."""
+        with self._lock:
+            for _ in range(50):
+                try:
+                    seq = self._shm.read(self.buf)
+                except TimeoutError:
+                    time.sleep(0.0001)
+                    continue
+                return self.buf if seq >= 0 else None
+            raise TimeoutError("the real-time status kept changing for 50 reads")
+
+    def state(self) -> wire.RobotState | None:
+        """The newest RobotState as a copy (None before the first), for Robot(state_source=)."""
+        st = self.read()
+        if st is None or not st["t_state"]:
+            return None
+        return wire.RobotState(st["state"].copy(), self._packing)
+
+
+class LinkMonitor:
+    """Missed cycles during motion, from the child's log ring (call update() a few times/s)."""
+
+    def __init__(self, ring, late_s: float = 0.001, window_updates: int = 5) -> None:
+        self.ring = ring
+        self.late_ns = int(late_s * 1e9)
+        self.tail = ring.head
+        self.cycles = 0  # motion cycles seen (answered or not)
+        self.missed = 0
+        self.longest_run = 0
+        self.lost_records = 0  # records overwritten before we read them (stats then approximate)
+        self._run = 0
+        self._last_id: int | None = None
+        self._window: collections.deque = collections.deque(maxlen=window_updates)
+
+    @property
+    def success_rate(self) -> float | None:
+        """Share of motion cycles answered in time over the last updates (None: no motion)."""
+        ok = sum(w[0] for w in self._window)
+        miss = sum(w[1] for w in self._window)
+        return ok / (ok + miss) if ok + miss else None
+
+    def update(self) -> None:
+        ring = self.ring
+        head = ring.head
+        n = head - self.tail
+        if n > ring.capacity - 1:
+            self.lost_records += n - (ring.capacity - 1)
+            self.tail = head - (ring.capacity - 1)
+            self._last_id = None
+            n = head - self.tail
+        if n <= 0:
+            self._window.append((0, 0))
+            return
+        idx = np.arange(self.tail, head) % ring.capacity
+        self.tail = head
+        ids = ring.records["state"]["message_id"][idx].astype(np.int64)
+        resp = ring.records["response_ns"][idx]
+        moving = resp >= 0
+        late = moving & (resp > self.late_ns)
+        prev_ids = np.concatenate(([-1 if self._last_id is None else self._last_id], ids[:-1]))
+        prev_moving = np.concatenate(([self._last_id is not None], moving[:-1]))
+        gap = np.where(moving & prev_moving, np.maximum(ids - prev_ids - 1, 0), 0)
+        n_ok = int(np.count_nonzero(moving & ~late))
+        n_miss = int(gap.sum() + np.count_nonzero(late))
+        self.cycles += int(np.count_nonzero(moving)) + int(gap.sum())
+        self.missed += n_miss
+        self._window.append((n_ok, n_miss))
+        if n_miss:
+            for g, lt, mv in zip(gap.tolist(), late.tolist(), moving.tolist(), strict=True):
+                self._run += g
+                if lt:
+                    self._run += 1
+                if self._run > self.longest_run:
+                    self.longest_run = self._run
+                if mv and not lt:
+                    self._run = 0
+        elif n_ok:
+            self._run = 0
+        self._last_id = int(ids[-1]) if moving[-1] else None

@@ -1,0 +1,91 @@
+"""Real-time scheduling for the thread that runs the 1 kHz cycle, and a report of what the OS allowed.
+
+The robot's manual asks for a PREEMPT_RT kernel and real-time priority; we try, never require,
+and say exactly what we got so diagnostics can show it.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import platform
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
+
+
+@dataclass
+class RealtimeStatus:
+    kernel_realtime: bool  # /sys/kernel/realtime reads 1 (PREEMPT_RT)
+    kernel_preempt: str  # PREEMPT_RT / PREEMPT / none, from uname
+    fifo: bool  # SCHED_FIFO granted to the loop thread
+    priority: int
+    cpu: int | None  # the core the loop is pinned to, if any
+    problem: str  # empty, or why something was not granted
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        s = f"SCHED_FIFO {self.priority}" if self.fifo else "normal scheduling"
+        s += f", kernel {'PREEMPT_RT' if self.kernel_realtime else self.kernel_preempt}"
+        if self.cpu is not None:
+            s += f", pinned to CPU {self.cpu}"
+        return s + (f" ({self.problem})" if self.problem else "")
+
+
+def _kernel() -> tuple[bool, str]:
+    try:
+        with open("/sys/kernel/realtime") as f:
+            rt = f.read().strip() == "1"
+    except OSError:
+        rt = False
+    version = platform.version()
+    preempt = "PREEMPT_RT" if "PREEMPT_RT" in version else "PREEMPT" if "PREEMPT" in version else "none"
+    return rt, preempt
+
+
+def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
+    """Give the calling thread SCHED_FIFO `priority` (0 = leave it) and pin it to `cpu`."""
+    rt, preempt = _kernel()
+    problems = []
+    fifo = False
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            fifo = True
+        except (PermissionError, OSError) as e:
+            problems.append(f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or "
+                            "grant rtprio in /etc/security/limits.conf")
+    pinned = None
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            pinned = cpu
+        except (OSError, ValueError) as e:
+            problems.append(f"affinity to CPU {cpu} refused: {e}")
+    if not rt:
+        problems.append("kernel is not PREEMPT_RT (/sys/kernel/realtime is not 1)")
+    return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems))
+
+
+def make_normal() -> None:
+    """Return the calling thread to normal scheduling (after a loop ends)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+
+
+@contextmanager
+def gc_paused():
+    """Collect once, then keep the collector off the hot path until the block ends."""
+    was = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if was:
+            gc.enable()

@@ -1,0 +1,11 @@
+"""A simulated xMate controller speaking RCI (rci-wire.md) over real sockets, for tests and demos.
+
+`python -m rci_driver.sim --help` runs one; `SimProcess` starts one as a subprocess on a random
+loopback address; `SimControl` injects faults and reads what the controller saw (docs/sim.md).
+"""
+
+from .control import SimControl, SimControlError
+from .options import SimOptions
+from .process import SimProcess
+
+__all__ = ["SimControl", "SimControlError", "SimOptions", "SimProcess"]

@@ -1,0 +1,21 @@
+"""Session-wide environment: every test and every subprocess it starts sees DDS confined to
+loopback, a ROS_DOMAIN_ID of this session's own and the venv as AMENT_PREFIX_PATH.
+
+Set at import, before any test module imports rclpy, so in-process nodes get it too.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from helpers import ros_env
+
+os.environ.update(ros_env())
+os.environ.pop("ROS_LOCALHOST_ONLY", None)
+
+
+@pytest.fixture(scope="session")
+def ros_environment() -> dict[str, str]:
+    """A copy of the environment for subprocesses (the DDS, domain and ament variables set)."""
+    return dict(os.environ)

@@ -1,0 +1,57 @@
+"""Tiny helpers shared by tests and benchmarks: loopback addresses, free ports, the ROS 2 env.
+
+Import as `from helpers import ...` (test/ is on sys.path under pytest; bench scripts add it).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+DDS_PROFILE = REPO / "config" / "dds" / "fastdds_loopback.xml"
+
+
+def loopback_address() -> str:
+    """A random 127.0.0.x, x in 2..254, so that parallel runs pick different addresses."""
+    return f"127.0.0.{random.randint(2, 254)}"
+
+
+def free_port(address: str = "127.0.0.1", tcp_and_udp: bool = True) -> int:
+    """A port free on `address` for TCP and (by default) UDP too: RCI uses one number for both."""
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as t:
+            t.bind((address, 0))
+            port = t.getsockname()[1]
+            if not tcp_and_udp:
+                return port
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+                try:
+                    u.bind((address, port))
+                except OSError:
+                    continue
+                return port
+    raise RuntimeError(f"no port free for both TCP and UDP on {address} after 100 tries")
+
+
+def domain_id(pid: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..101 derived from a pid, so concurrent test sessions stay apart."""
+    return 1 + (os.getpid() if pid is None else pid) % 101
+
+
+def ros_env(base: dict[str, str] | None = None, domain: int | None = None) -> dict[str, str]:
+    """`base` (default os.environ) plus what every ROS process here needs: DDS on loopback only,
+    this session's domain, and the venv as the ament prefix."""
+    env = dict(os.environ if base is None else base)
+    env.update(
+        ROS_AUTOMATIC_DISCOVERY_RANGE="SYSTEM_DEFAULT",
+        FASTRTPS_DEFAULT_PROFILES_FILE=str(DDS_PROFILE),
+        RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
+        ROS_DOMAIN_ID=str(domain_id() if domain is None else domain),
+        AMENT_PREFIX_PATH=sys.prefix,
+    )
+    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the discovery range
+    return env

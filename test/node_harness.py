@@ -1,0 +1,228 @@
+"""The simulator and the driver node as separate processes, and an rclpy client to talk to them.
+
+Used by test_node*.py and bench/bench_node.py. The node runs `python -m rci_driver.node` with the
+session's DDS environment (loopback profile, own domain); the external test plugins
+(test/plugins) are put on its PYTHONPATH together with a generated dist-info holding their entry
+points, so nothing is installed into the venv.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from collections import deque
+from pathlib import Path
+
+from helpers import REPO, ros_env
+
+from rci_driver.sim.process import SimProcess
+
+PLUGINS = REPO / "test" / "plugins"
+NODE = "/rci_driver"
+
+
+def plugin_path(folder: Path) -> list[str]:
+    """A dist-info for test/plugins in `folder` (entry points from its pyproject.toml); the
+    PYTHONPATH entries that make the plugins importable and discoverable."""
+    meta = tomllib.loads((PLUGINS / "pyproject.toml").read_text())
+    project = meta["project"]
+    dist = folder / f"{project['name'].replace('-', '_')}-{project['version']}.dist-info"
+    dist.mkdir(parents=True, exist_ok=True)
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\n"
+                                   f"Version: {project['version']}\n")
+    lines = []
+    for group, eps in project["entry-points"].items():
+        lines.append(f"[{group}]")
+        lines += [f"{k} = {v}" for k, v in eps.items()]
+    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
+    return [str(PLUGINS), str(folder)]
+
+
+class Recorder:
+    """Messages of one topic with their receive times (time.time())."""
+
+    def __init__(self, node, msg_type, topic: str, qos=10, keep: int = 20000) -> None:
+        self.messages: deque = deque(maxlen=keep)
+        self.times: deque = deque(maxlen=keep)
+        self._cond = threading.Condition()
+        self.sub = node.create_subscription(msg_type, topic, self._on, qos)
+
+    def _on(self, msg) -> None:
+        with self._cond:
+            self.messages.append(msg)
+            self.times.append(time.time())
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        with self._cond:
+            self.messages.clear()
+            self.times.clear()
+
+    def wait(self, predicate=lambda m: True, timeout: float = 5.0):
+        """The first message (already received or new) that satisfies predicate."""
+        deadline = time.monotonic() + timeout
+        seen = 0
+        with self._cond:
+            while True:
+                msgs = list(self.messages)
+                for m in msgs[seen:]:
+                    if predicate(m):
+                        return m
+                seen = len(msgs)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"no matching message on {self.sub.topic_name} "
+                                       f"within {timeout} s ({len(msgs)} received)")
+                self._cond.wait(left)
+
+    def latest(self, timeout: float = 5.0):
+        return self.wait(timeout=timeout) if not self.messages else self.messages[-1]
+
+
+class NodeUnderTest:
+    """Simulator + node subprocess + a client node spinning in a thread of the test process."""
+
+    def __init__(self, model: str = "xMatePro7", params: dict | None = None,
+                 plugins: bool = True, domain: int | None = None, namespace: str = "") -> None:
+        self.model = model
+        self.ns = namespace  # e.g. "/second": topics /second/joint_states, node /second/rci_driver
+        self.node_name = f"{namespace}{NODE}"
+        self.params = dict(params or {})
+        self.plugins = plugins
+        self.domain = domain
+        self.sim: SimProcess | None = None
+        self.proc: subprocess.Popen | None = None
+        self._log = None
+        self._tmp = None
+
+    # -- life ---------------------------------------------------------------------------------
+    def start(self, timeout: float = 30.0) -> NodeUnderTest:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.sim = SimProcess(self.model).start()
+        sim = self.sim
+        params = {"robot_address": sim.address, "robot_port": sim.port,
+                  "local_address": sim.client_address, "local_port": sim.client_port,
+                  "robot_model": self.model, **self.params}
+        env = ros_env(domain=self.domain)
+        paths = [str(REPO)]
+        if self.plugins:
+            self._tmp = tempfile.TemporaryDirectory(prefix="rci_plugins_")
+            paths += plugin_path(Path(self._tmp.name))
+        env["PYTHONPATH"] = os.pathsep.join(paths + ([env["PYTHONPATH"]] if env.get("PYTHONPATH")
+                                                     else []))
+        self.env = env
+        args = [sys.executable, "-m", "rci_driver.node", "--ros-args"]
+        if self.ns:
+            args += ["-r", f"__ns:={self.ns}"]
+        for k, v in params.items():
+            args += ["-p", f"{k}:={format_param(v)}"]
+        self._log = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen(args, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     cwd=str(REPO))
+        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+        if not rclpy.ok():
+            rclpy.init()
+        self.client = rclpy.create_node(f"rci_test_client_{os.getpid()}")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.client)
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
+        self.wait_ready(timeout)
+        return self
+
+    def wait_ready(self, timeout: float) -> None:
+        from rci_msgs.srv import ListControllers
+
+        cli = self.client.create_client(ListControllers, f"{self.node_name}/list_controllers")
+        deadline = time.monotonic() + timeout
+        while not cli.wait_for_service(0.2):
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the node exited with {self.proc.returncode}:\n{self.output()}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the node did not come up in {timeout} s:\n{self.output()}")
+        self.client.destroy_client(cli)
+
+    def output(self) -> str:
+        if self._log is None:
+            return ""
+        self._log.flush()
+        pos = self._log.tell()
+        self._log.seek(0)
+        text = self._log.read().decode(errors="replace")
+        self._log.seek(pos)
+        return text
+
+    def stop(self) -> int | None:
+        rc = None
+        if self.proc is not None:
+            if self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGINT)
+                try:
+                    self.proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(5)
+            rc = self.proc.returncode
+        if getattr(self, "executor", None) is not None:
+            self.executor.shutdown(1.0)
+            self.client.destroy_node()
+        if self.sim is not None:
+            self.sim.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+        return rc
+
+    # -- ROS helpers --------------------------------------------------------------------------
+    def call(self, srv_type, name: str, request=None, timeout: float = 15.0, **fields):
+        cli = self.client.create_client(srv_type, f"{self.node_name}/{name}")
+        try:
+            if not cli.wait_for_service(timeout):
+                raise TimeoutError(f"service {name} not available")
+            req = request if request is not None else srv_type.Request(**fields)
+            fut = cli.call_async(req)
+            deadline = time.monotonic() + timeout
+            while not fut.done():
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"service {name}: no response in {timeout} s")
+                time.sleep(0.005)
+            return fut.result()
+        finally:
+            self.client.destroy_client(cli)
+
+    def topic(self, name: str) -> str:
+        """A topic of the node: "joint_states" -> /<ns>/joint_states, "~/x" -> node's private."""
+        if name.startswith("~/"):
+            return f"{self.node_name}/{name[2:]}"
+        return name if name.startswith("/") else f"{self.ns}/{name}"
+
+    def record(self, msg_type, topic: str, qos=10) -> Recorder:
+        return Recorder(self.client, msg_type, self.topic(topic), qos)
+
+    def publisher(self, msg_type, topic: str):
+        return self.client.create_publisher(msg_type, self.topic(topic), 10)
+
+    def set_params(self, **values):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        req = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        return self.call(SetParameters, "set_parameters", req).results
+
+
+def format_param(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v if v else "''"
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(format_param(x) for x in v) + "]"
+    return repr(v)

@@ -1,0 +1,1 @@
+"""External controller plugins used by the node tests."""

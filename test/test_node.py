@@ -1,0 +1,411 @@
+"""The ROS 2 node against the simulator, both as processes, through real rclpy clients:
+topics (content and approximate rate), every service with good and bad input, parameters.
+
+One simulator + node pair is shared by the module (start-up is the slow part).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from node_harness import NodeUnderTest, format_param
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from rci_driver.spec import load_spec  # noqa: E402
+from rci_msgs import msg as M  # noqa: E402
+from rci_msgs import srv as S  # noqa: E402
+
+SPEC = load_spec("xMatePro7")
+RATES = {"joint_states_rate": 250.0, "robot_state_rate": 100.0, "wrench_rate": 50.0,
+         "tcp_pose_rate": 20.0, "io_rate": 10.0, "diagnostics_rate": 4.0}
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    rig = NodeUnderTest("xMatePro7", params={"realtime.priority": 0, **RATES}, plugins=False)
+    rig.start()
+    yield rig
+    rc = rig.stop()
+    assert rc == 0, rig.output()
+
+
+def status(rig) -> dict:
+    return rig.sim.control.status()
+
+
+def pose(xyz=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
+    from geometry_msgs.msg import Pose
+
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = xyz
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = quat
+    return p
+
+
+# ---------------------------------------------------------------------------------------------
+# topics
+
+
+def test_state_topics_content_and_rate(rig):
+    topics = {
+        "joint_states": rig.record(JointState, "/joint_states"),
+        "robot_state": rig.record(M.RobotState, "/robot_state"),
+        "wrench": rig.record(WrenchStamped, "/wrench"),
+        "wrench_fc": rig.record(WrenchStamped, "/wrench_fc"),
+        "tcp_pose": rig.record(PoseStamped, "/tcp_pose"),
+    }
+    for r in topics.values():
+        r.wait(timeout=10.0)
+    for r in topics.values():
+        r.clear()
+    time.sleep(2.0)
+    st = status(rig)
+    counts = {k: len(r.messages) for k, r in topics.items()}
+    for name, rate in (("joint_states", 250), ("robot_state", 100), ("wrench", 50),
+                       ("wrench_fc", 50), ("tcp_pose", 20)):
+        assert 0.6 * rate * 2 <= counts[name] <= 1.2 * rate * 2, (name, counts)
+
+    js = topics["joint_states"].messages[-1]
+    assert list(js.name) == [f"joint{i}" for i in range(1, 8)]
+    assert len(js.position) == len(js.velocity) == len(js.effort) == 7
+    np.testing.assert_allclose(js.position, st["q"], atol=1e-4)  # the arm stands still
+    np.testing.assert_allclose(js.effort, st["tau_m"], atol=0.5)
+    assert js.header.frame_id == "base_link"
+    stamp = js.header.stamp.sec + js.header.stamp.nanosec * 1e-9
+    assert abs(stamp - time.time()) < 1.0
+
+    rs = topics["robot_state"].messages[-1]
+    assert rs.model == "xMatePro7" and rs.connected
+    assert len(rs.q) == 7 and len(rs.tau_m) == 7 and len(rs.theta_m) == 7
+    np.testing.assert_allclose(rs.q, st["q"], atol=1e-4)
+    np.testing.assert_allclose(np.reshape(rs.tool_to_base_pos_m, (4, 4)),
+                               np.reshape(st["tcp_pose"], (4, 4)), atol=1e-4)
+    assert rs.robot_mode == M.RobotState.ROBOT_MODE_IDLE
+    assert not any(rs.errors) and list(rs.error_names) == []
+    assert rs.motor_power == st["motor_on"]
+    ids = [m.message_id for m in topics["robot_state"].messages]
+    steps = np.diff(ids)
+    assert steps.min() >= 10 and np.median(steps) == 10, steps  # every 10th state at 100 Hz
+
+    tp = topics["tcp_pose"].messages[-1]
+    T = np.reshape(st["tcp_pose"], (4, 4))
+    assert tp.header.frame_id == "base_link"
+    np.testing.assert_allclose([tp.pose.position.x, tp.pose.position.y, tp.pose.position.z],
+                               T[:3, 3], atol=1e-4)
+    assert topics["wrench"].messages[-1].header.frame_id == "base_link"
+    assert topics["wrench_fc"].messages[-1].header.frame_id == "fc_frame"
+
+
+def test_wrench_follows_external_force(rig):
+    rec = rig.record(WrenchStamped, "/wrench")
+    rig.sim.control.set_external_force([0.0, 0.0, -8.0, 0.0, 0.0, 0.0])
+    try:
+        m = rec.wait(lambda m: abs(m.wrench.force.z + 8.0) < 1.0, timeout=5.0)
+        assert abs(m.wrench.force.x) < 1.0
+    finally:
+        rig.sim.control.clear_external_force()
+    rec.wait(lambda m: abs(m.wrench.force.z) < 0.5, timeout=5.0)
+
+
+def test_latched_mode_and_safety_stop_reach_a_late_subscriber(rig):
+    mode = rig.record(String, "/robot_mode", LATCHED)
+    stop = rig.record(String, "/safety_stop", LATCHED)
+    assert mode.wait(timeout=5.0).data == "IDLE"
+    assert stop.wait(timeout=5.0).data == "NONE"
+    rig.sim.control.estop("ESTOP")
+    try:
+        stop.wait(lambda m: m.data == "ESTOP", timeout=5.0)
+        r = rig.call(Trigger, "error_recovery")
+        assert not r.success and "ESTOP" in r.message
+    finally:
+        rig.sim.control.release_estop()
+    stop.wait(lambda m: m.data == "NONE", timeout=5.0)
+
+
+def test_io_inputs_polled_and_outputs_as_set(rig):
+    io = rig.record(M.IOState, "/io")
+    first = io.wait(timeout=5.0)
+    assert list(first.input_names) == ["DI0_0", "DI0_1", "DI0_2", "DI0_3", "DI1_0", "DI1_1"]
+    assert list(first.output_names)[0] == "DO0_0"
+    rig.sim.control.set_di(2, 1)
+    try:
+        io.wait(lambda m: m.digital_inputs[2] and not m.digital_inputs[1], timeout=3.0)
+        r = rig.call(S.GetDigitalInput, "get_digital_input", signal=2)
+        assert r.success and r.level
+    finally:
+        rig.sim.control.set_di(2, 0)
+    r = rig.call(S.SetDigitalOutput, "set_digital_output", signal=S.SetDigitalOutput.Request.DO1_0,
+                 state=True)
+    assert r.success, r.message
+    assert rig.sim.control.get_do()["DO1_0"] == 1
+    io.wait(lambda m: m.digital_outputs[4], timeout=3.0)
+    rig.call(S.SetDigitalOutput, "set_digital_output", signal=4, state=False)
+    assert rig.sim.control.get_do()["DO1_0"] == 0
+
+
+def test_diagnostics_link_statistics_controller_state(rig):
+    diag = rig.record(DiagnosticArray, "/diagnostics")
+    link = rig.record(M.LinkStatistics, "/link_statistics")
+    cs = rig.record(M.ControllerState, "/controller_state")
+    d = diag.wait(lambda m: len(m.status) >= 4, timeout=5.0)
+    names = {s.name: s for s in d.status}
+    assert {"rci_driver: link", "rci_driver: robot", "rci_driver: realtime",
+            "rci_driver: controller"} <= set(names)
+    assert names["rci_driver: link"].level == b"\x00"
+    robot = {kv.key: kv.value for kv in names["rci_driver: robot"].values}
+    assert robot["robot mode"] == "IDLE" and robot["error bits"] == "none"
+    rt = {kv.key: kv.value for kv in names["rci_driver: realtime"].values}
+    assert "fifo" in rt and "kernel_realtime" in rt
+    ls = link.wait(timeout=5.0)
+    assert ls.realtime_scheduling is False  # the test node runs with realtime.priority 0
+    assert 0.0 <= ls.success_rate <= 1.0
+    c = cs.wait(timeout=5.0)
+    assert c.status == "stopped" and c.name == ""
+
+
+def test_publish_rate_changes_at_run_time(rig):
+    res = rig.set_params(tcp_pose_rate=5.0)
+    assert res[0].successful
+    try:
+        rec = rig.record(PoseStamped, "/tcp_pose")
+        rec.wait(timeout=3.0)
+        rec.clear()
+        time.sleep(1.2)
+        assert 3 <= len(rec.messages) <= 8
+        bad = rig.set_params(tcp_pose_rate=5000.0)
+        assert not bad[0].successful and "tcp_pose_rate" in bad[0].reason
+        fixed = rig.set_params(robot_model="xMate3")
+        assert not fixed[0].successful and "restart" in fixed[0].reason
+    finally:
+        rig.set_params(tcp_pose_rate=RATES["tcp_pose_rate"])
+
+
+# ---------------------------------------------------------------------------------------------
+# services: good input
+
+
+def test_setter_services_reach_the_controller(rig):
+    n = SPEC.n
+    ok = [
+        ("set_collision_behavior", S.SetCollisionBehavior, dict(thresholds=[15.0] * n),
+         lambda s: np.allclose(s["settings"]["collision_thresholds"], 15.0)),
+        ("set_joint_impedance", S.SetJointImpedance, dict(stiffness=[200.0] * n),
+         lambda s: np.allclose(s["settings"]["joint_impedance"], 200.0)),
+        ("set_cartesian_impedance", S.SetCartesianImpedance,
+         dict(stiffness=[2000.0, 2000.0, 2000.0, 100.0, 100.0, 100.0]),
+         lambda s: np.allclose(s["settings"]["cartesian_impedance"][:3], 2000.0)),
+        ("set_tcp", S.SetTcp, dict(flange_to_tcp=pose((0.0, 0.0, 0.1))),
+         lambda s: abs(np.reshape(s["settings"]["tcp"], (4, 4))[2, 3] - 0.1) < 1e-9),
+        ("set_load", S.SetLoad, dict(mass=1.5, center=[0.0, 0.0, 0.05],
+                                     inertia=[0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.01]),
+         lambda s: abs(s["settings"]["load"]["mass"] - 1.5) < 1e-9),
+        ("set_filters", S.SetFilters, dict(joint_position_hz=500.0, cartesian_position_hz=400.0,
+                                           torque_hz=300.0),
+         lambda s: s["settings"]["filters_hz"]["joint_position"] == 500.0),
+        ("set_torque_filter_cutoff", S.SetTorqueFilterCutoff, dict(frequency=200.0),
+         lambda s: s["settings"]["filters_hz"]["torque_sensor"] == 200.0),
+        ("set_desired_wrench", S.SetDesiredWrench, dict(wrench=[0.0, 0.0, 5.0, 0.0, 0.0, 0.0]),
+         lambda s: s["settings"]["desired_wrench"][2] == 5.0),
+        ("set_force_control_frame", S.SetForceControlFrame,
+         dict(frame=pose((0.0, 0.0, 0.05)), type=S.SetForceControlFrame.Request.TOOL),
+         lambda s: s["settings"]["fc_type"] == "TOOL"),
+        ("set_cartesian_limit", S.SetCartesianLimit,
+         dict(size=[2.0, 2.0, 2.0], center=pose((0.0, 0.0, 0.5)), active=True),
+         lambda s: s["settings"]["cartesian_limit"]["active"]),
+        ("set_joint_limit", S.SetJointLimit,
+         dict(upper=list(SPEC.q_max - 0.1), lower=list(SPEC.q_min + 0.1), auto_limit=True),
+         lambda s: np.allclose(s["settings"]["joint_limits"]["upper"], SPEC.q_max - 0.1)),
+        ("enable_virtual_guide", S.EnableVirtualGuide, dict(enable=True, stiffness=[0.0] * 6),
+         lambda s: s["settings"]["virtual_guide"]),
+    ]
+    for name, srv, fields, check in ok:
+        r = rig.call(srv, name, **fields)
+        assert r.success, (name, r.message)
+        assert check(status(rig)), name
+    rig.call(S.SetCartesianLimit, "set_cartesian_limit", size=[2.0, 2.0, 2.0],
+             center=pose((0.0, 0.0, 0.5)), active=False)
+    rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose())
+    rig.call(S.EnableVirtualGuide, "enable_virtual_guide", enable=False)
+
+
+def test_query_services(rig):
+    r = rig.call(S.GetMotorState, "get_motor_state")
+    assert r.success and r.on == status(rig)["motor_on"]
+    r = rig.call(S.GetSafetyStopState, "get_safety_stop_state")
+    assert r.success and r.state == S.GetSafetyStopState.Response.NONE and r.name == "NONE"
+    r = rig.call(S.LoadRobotModel, "load_robot_model")
+    assert r.success and len(r.dh_param) == 28 and len(r.dynamic_params_without_friction) == 45
+    np.testing.assert_allclose(r.dh_param[7:14], SPEC.dh_d)
+    r = rig.call(S.ListControllers, "list_controllers")
+    names = {c.name for c in r.controllers}
+    assert {"joint_position", "joint_impedance", "cartesian_pose", "cartesian_impedance",
+            "joint_torque", "hand_guiding", "move_joints", "move_cartesian"} <= names
+    jp = next(c for c in r.controllers if c.name == "joint_position")
+    assert "controllers.joint_position.speed_factor" in jp.parameter_names
+    assert r.active == "" and not any(c.active for c in r.controllers)
+
+
+def test_motor_power_and_drag(rig):
+    r = rig.call(S.SetMotorPower, "set_motor_power", on=True)
+    assert r.success, r.message
+    assert status(rig)["motor_on"]
+    r = rig.call(S.StartDrag, "start_drag", space=S.StartDrag.Request.CARTESIAN,
+                 type=S.StartDrag.Request.FREE)
+    assert r.success, r.message
+    assert status(rig)["dragging"]
+    r = rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose())
+    assert not r.success and "not while hand_guiding runs" in r.message
+    r = rig.call(Trigger, "stop_drag")
+    assert r.success, r.message
+    assert not status(rig)["dragging"]
+    r = rig.call(S.SetMotorPower, "set_motor_power", on=False)
+    assert r.success and not status(rig)["motor_on"]
+
+
+# ---------------------------------------------------------------------------------------------
+# services: bad input — refused with the field named, nothing sent
+
+
+def _quiet_tcp(rig):
+    """Stop the node's TCP polling, so that the simulator's request counter only moves for what
+    a service sends."""
+    assert rig.set_params(io_rate=0.0)[0].successful
+    time.sleep(0.3)
+
+
+BAD = [
+    ("set_collision_behavior", S.SetCollisionBehavior, dict(thresholds=[10.0, 10.0, 10.0]),
+     "thresholds has 3 values"),
+    ("set_collision_behavior", S.SetCollisionBehavior, dict(thresholds=[math.nan] + [1.0] * 6),
+     "thresholds[0] = nan is not finite"),
+    ("set_collision_behavior", S.SetCollisionBehavior, dict(thresholds=[500.0] + [1.0] * 6),
+     "thresholds[0] = 500.0 is out of range"),
+    ("set_joint_impedance", S.SetJointImpedance, dict(stiffness=[1.0] * 6 + [1e6]),
+     "stiffness[6]"),
+    ("set_cartesian_impedance", S.SetCartesianImpedance,
+     dict(stiffness=[1.0, 1.0, 1.0, 1.0, 1.0, math.inf]), "stiffness[5]"),
+    ("set_tcp", S.SetTcp, dict(flange_to_tcp=pose(quat=(0.0, 0.0, 0.0, 0.0))),
+     "flange_to_tcp.orientation"),
+    ("set_tcp", S.SetTcp, dict(flange_to_tcp=pose((math.nan, 0.0, 0.0))),
+     "flange_to_tcp.position[0]"),
+    ("set_load", S.SetLoad, dict(mass=100.0, center=[0.0] * 3, inertia=[0.0] * 9), "mass"),
+    ("set_load", S.SetLoad, dict(mass=1.0, center=[0.0] * 3,
+                                 inertia=[1.0, 0.5, 0, 0, 1.0, 0, 0, 0, 1.0]), "inertia"),
+    ("set_filters", S.SetFilters, dict(joint_position_hz=5000.0, cartesian_position_hz=100.0,
+                                       torque_hz=100.0), "joint_position_hz"),
+    ("set_torque_filter_cutoff", S.SetTorqueFilterCutoff, dict(frequency=-1.0), "frequency"),
+    ("set_desired_wrench", S.SetDesiredWrench, dict(wrench=[1000.0, 0, 0, 0, 0, 0]),
+     "wrench[0]"),
+    ("set_force_control_frame", S.SetForceControlFrame, dict(frame=pose(), type=7), "type"),
+    ("set_cartesian_limit", S.SetCartesianLimit,
+     dict(size=[0.0, 1.0, 1.0], center=pose(), active=True), "size[0]"),
+    ("set_joint_limit", S.SetJointLimit,
+     dict(upper=[0.0] * 7, lower=[0.1] * 7, auto_limit=True), "lower[0]"),
+    ("set_joint_limit", S.SetJointLimit,
+     dict(upper=[10.0] * 7, lower=[-1.0] * 7, auto_limit=True), "upper[0]"),
+    ("set_digital_output", S.SetDigitalOutput, dict(signal=9, state=True), "signal"),
+    ("get_digital_input", S.GetDigitalInput, dict(signal=6), "signal"),
+    ("start_drag", S.StartDrag, dict(space=5, type=0), "space"),
+    ("start_drag", S.StartDrag, dict(space=0, type=9), "type"),
+    ("enable_virtual_guide", S.EnableVirtualGuide,
+     dict(enable=True, stiffness=[math.nan] + [0.0] * 5), "stiffness[0]"),
+    ("switch_controller", S.SwitchController, dict(name="no_such_controller"), "name"),
+]
+
+
+def test_bad_requests_are_refused_before_sending(rig):
+    _quiet_tcp(rig)
+    try:
+        before = status(rig)
+        for name, srv, fields, words in BAD:
+            r = rig.call(srv, name, **fields)
+            assert not r.success, (name, fields)
+            assert words in r.message, (name, r.message)
+        after = status(rig)
+        assert after["counters"]["tcp_requests"] == before["counters"]["tcp_requests"]
+        assert after["settings"] == before["settings"]
+        assert after["last_rejection"] == before["last_rejection"]
+    finally:
+        rig.set_params(io_rate=RATES["io_rate"])
+
+
+def test_refusals_by_robot_state(rig):
+    """Motors off / a motion running: refused by the node (only read-only queries are sent)."""
+    assert not status(rig)["motor_on"]
+    for srv, name, fields in ((S.SwitchController, "switch_controller",
+                               dict(name="joint_position")),
+                              (S.StartDrag, "start_drag", dict(space=1, type=2))):
+        r = rig.call(srv, name, **fields)
+        assert not r.success and "motors are off" in r.message, r.message
+    assert not status(rig)["moving"] and not status(rig)["dragging"]
+
+
+def test_reboot_and_reconnect(rig):
+    r = rig.call(Trigger, "reboot_robot")
+    assert r.success, r.message
+    deadline = time.monotonic() + 15.0
+    while True:  # the node reconnects TCP once the controller listens again
+        r = rig.call(S.GetMotorState, "get_motor_state")
+        if r.success:
+            break
+        assert time.monotonic() < deadline, r.message
+        time.sleep(0.5)
+    js = rig.record(JointState, "/joint_states")
+    js.wait(timeout=5.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters checked at start
+
+
+@pytest.mark.parametrize("name,value,words", [
+    ("joint_states_rate", 5000.0, "joint_states_rate = 5000.0 is out of range"),
+    ("robot_model", "xMate9", "robot_model"),
+    ("at_connect.collision.thresholds", [1.0, 2.0], "at_connect.collision.thresholds has 2"),
+    ("realtime.on_controller_error", "explode", "realtime.on_controller_error"),
+    ("controllers.joint_position.speed_factor", 3.0, "controllers.joint_position.speed_factor"),
+])
+def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
+    args = [sys.executable, "-m", "rci_driver.node", "--ros-args", "-p",
+            f"{name}:={format_param(value)}", "-p", "robot_address:=127.0.0.1"]
+    out = subprocess.run(args, env=rig.env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert words in out.stdout + out.stderr
+
+
+def test_at_connect_settings_are_applied():
+    rig = NodeUnderTest("xMatePro7", plugins=False, params={
+        "realtime.priority": 0, "at_connect.collision.apply": True,
+        "at_connect.collision.thresholds": [40.0] * 7, "at_connect.tcp.apply": True,
+        "at_connect.tcp.position": [0.0, 0.0, 0.2], "at_connect.filters.apply": True,
+        "at_connect.filters.joint_position_hz": 300.0, "joint_prefix": "arm_",
+        "joint_states_rate": 1000.0}, namespace="/second")
+    rig.start()
+    try:
+        s = rig.sim.control.status()["settings"]
+        assert np.allclose(s["collision_thresholds"], 40.0)
+        assert abs(np.reshape(s["tcp"], (4, 4))[2, 3] - 0.2) < 1e-9
+        assert s["filters_hz"]["joint_position"] == 300.0
+        rec = rig.record(JointState, "joint_states")
+        m = rec.wait(timeout=10.0)
+        assert m.name[0] == "arm_joint1"
+        rec.clear()
+        time.sleep(1.0)
+        assert len(rec.messages) >= 500  # 1 kHz asked (approximate; timing is in bench/)
+    finally:
+        assert rig.stop() == 0
