@@ -11,6 +11,7 @@ PY     := $(VENV_ABS)/bin/python
 export ROS_AUTOMATIC_DISCOVERY_RANGE := SYSTEM_DEFAULT
 export FASTRTPS_DEFAULT_PROFILES_FILE := $(CURDIR)/config/dds/fastdds_loopback.xml
 export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+export RCI_DRIVER_LOOPBACK_ONLY := 1
 export AMENT_PREFIX_PATH := $(VENV_ABS)
 
 PIP := $(PY) -m pip --disable-pip-version-check

@@ -11,9 +11,12 @@
 rci_driver:
   ros__parameters:
     # ---- connection ------------------------------------------------------------------------
-    robot_address: "192.168.0.160"   # the controller (its direct-connect port: 192.168.0.160)
+    # The default is the built-in simulator (python -m rci_driver.sim listens on 127.0.0.2).
+    # A real xMate's direct-connect port is 192.168.0.160: set robot_address to that.
+    robot_address: "127.0.0.2"       # the controller
     robot_port: 1337                 # RCI port entered on the HMI: TCP commands and the UDP stream
-    local_address: "0.0.0.0"         # this PC's address the 1 kHz state arrives on (0.0.0.0: any)
+    local_address: "127.0.0.1"       # this PC's address the 1 kHz state arrives on (real robot:
+                                     # the PC's address on the robot cable, or 0.0.0.0 for any)
     local_port: 1337                 # UDP port the controller streams to (the HMI's RCI port)
     robot_model: "xMatePro7"         # xMatePro3 | xMatePro7 (7 joints) | xMate3 | xMate7 (6 joints)
     tcp_timeout: 2.0                 # s to wait for the reply to a TCP command (0.1..30)

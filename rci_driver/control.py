@@ -7,6 +7,7 @@ its own) with SCHED_FIFO when the OS grants it and the garbage collector paused.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 
@@ -110,19 +111,90 @@ class _CartesianGoal(Controller):
         return MotionFinished(out) if done else out
 
 
+TCP_SPEED_SHARE = 0.9  # of dp_max that a joint move's planned TCP speed may reach
+
+
+def tcp_limited_joint_move(robot, q_start, q_goal, speed_factor: float) -> JointMotionGenerator:
+    """A JointMotionGenerator whose planned TCP speed stays inside the Cartesian velocity limit.
+
+    Joint limits alone let a fast joint move sweep the TCP faster than dp_max (1 m/s), which the
+    controller may refuse (kActualCartesianVelocityLimitsViolation); so the planned path is
+    sampled through the Jacobian and the speed factor lowered until it fits.
+    """
+    model = robot.model
+    spec = robot.spec
+    limit = TCP_SPEED_SHARE * spec.dp_max
+    for _ in range(5):
+        generator = JointMotionGenerator(spec, speed_factor, q_goal)
+        generator.start(q_start)
+        peak = 0.0
+        for q, dq in zip(*generator.samples(), strict=True):
+            twist = model.jacobian(q) @ dq
+            peak = max(peak, np.linalg.norm(twist[:3]) / limit[0],
+                       np.linalg.norm(twist[3:]) / limit[1])
+        if peak <= 1.0:
+            break
+        speed_factor = speed_factor / (peak * 1.05)
+    return generator
+
+
 def move_j(robot, q_goal, speed_factor: float = 0.2, config: LoopConfig | None = None,
            priority: int = DEFAULT_PRIORITY) -> wire.RobotState:
-    """Joint move to q_goal, all joints synchronised (the SDK's MOVEJ / JointMotionGenerator)."""
-    generator = JointMotionGenerator(robot.spec, speed_factor, q_goal)
+    """Joint move to q_goal, all joints synchronised (the SDK's MOVEJ / JointMotionGenerator),
+    slowed where needed so that the TCP stays inside the Cartesian velocity limit."""
+    generator = tcp_limited_joint_move(robot, robot.read_state().q.copy(), q_goal, speed_factor)
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
     return run_controller(robot, _JointGoal(generator), config, priority)
+
+
+JOINT_SPEED_SHARE = 0.9  # of dq_max / ddq_max that a Cartesian move's joints may reach
+PATH_SAMPLES = 60
+
+
+def joint_limited_cartesian_move(robot, q_start, pose_goal, speed_factor: float,
+                                 psi: float | None) -> CartesianMotionGenerator:
+    """A straight-line generator slow enough that the joints it needs stay inside their limits.
+
+    A straight TCP line at the Cartesian limits can need joint rates beyond dq_max near
+    singular poses, which the controller refuses; the path is solved by IK at PATH_SAMPLES points
+    and the speed factor lowered until q'(s) s' and q''(s) s'^2 + q'(s) s'' fit.
+    """
+    model, spec = robot.model, robot.spec
+    start = model.fk(q_start)
+    qs = [np.asarray(q_start, dtype=float)]
+    s_grid = np.linspace(0.0, 1.0, PATH_SAMPLES)
+    probe = CartesianMotionGenerator(spec, speed_factor, pose_goal)
+    probe.start(start)
+    for s in s_grid[1:]:
+        qs.append(model.ik(probe.pose_at(s), qs[-1], psi=psi))
+    q = np.array(qs)
+    h = s_grid[1]
+    d1 = np.gradient(q, h, axis=0)
+    d2 = np.gradient(d1, h, axis=0)
+    vmax, amax = JOINT_SPEED_SHARE * spec.dq_max, JOINT_SPEED_SHARE * spec.ddq_max
+    for _ in range(5):
+        generator = CartesianMotionGenerator(spec, speed_factor, pose_goal)
+        generator.start(start)
+        sv, sa = generator.path_rate_limits
+        if generator.duration == 0.0:
+            return generator
+        rv = float((np.abs(d1) * sv / vmax).max())
+        ra = float(((np.abs(d2) * sv**2 + np.abs(d1) * sa) / amax).max())
+        ratio = max(rv, math.sqrt(ra))
+        if ratio <= 1.0:
+            break
+        speed_factor = speed_factor / (ratio * 1.05)
+    return generator
 
 
 def move_l(robot, pose_goal, speed_factor: float = 0.2, psi: float | None = None,
            config: LoopConfig | None = None, priority: int = DEFAULT_PRIORITY) -> wire.RobotState:
     """Straight-line TCP move to pose_goal (4x4 in base); 7-joint arms keep their elbow angle
-    unless `psi` is given."""
-    generator = CartesianMotionGenerator(robot.spec, speed_factor, pose_goal)
+    unless `psi` is given. Slowed where the joints would otherwise exceed their limits."""
+    state = robot.read_state()
+    if psi is None and robot.spec.has_elbow:
+        psi = float(state.psi_m)
+    generator = joint_limited_cartesian_move(robot, state.q.copy(), pose_goal, speed_factor, psi)
     robot.start_move(wire.ControllerMode.CARTESIAN_POSITION,
                      wire.StartMotionMode.CARTESIAN_POSITION)
     return run_controller(robot, _CartesianGoal(generator, psi), config, priority)
@@ -180,8 +252,8 @@ class JointStreamer:
                                 problem=f"has {q.size} values")
         for i in range(spec.n):
             if not np.isfinite(q[i]) or not spec.q_min[i] <= q[i] <= spec.q_max[i]:
-                raise ArgumentError("q", float(q[i]), f"[{spec.q_min[i]:.4f}, {spec.q_max[i]:.4f}] rad",
-                                    index=i)
+                allowed = f"[{spec.q_min[i]:.4f}, {spec.q_max[i]:.4f}] rad"
+                raise ArgumentError("q", float(q[i]), allowed, index=i)
         self._goal = q
 
     def start(self) -> JointStreamer:

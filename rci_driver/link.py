@@ -14,6 +14,7 @@ itself). Meant to be used by one thread at a time (the real-time loop, or Robot 
 from __future__ import annotations
 
 import collections
+import os
 import select
 import socket
 import threading
@@ -29,6 +30,22 @@ HMI_HINT = ("check that RCI is enabled on the robot's HMI, that the PC address a
             "entered there match this client's, and the cable and addresses (rci-manual.md §6)")
 
 
+LOOPBACK_ONLY_ENV = "RCI_DRIVER_LOOPBACK_ONLY"
+
+
+def check_destination(address: str) -> str:
+    """Resolve `address`; refuse anything outside 127.0.0.0/8 when RCI_DRIVER_LOOPBACK_ONLY=1.
+
+    The tests, benchmarks and `make` targets set it, so a default left at the vendor's
+    192.168.0.160 can never send a packet off this machine.
+    """
+    ip = _resolve_ipv4(address)
+    if os.environ.get(LOOPBACK_ONLY_ENV, "") not in ("", "0") and not ip.startswith("127."):
+        raise NotConnected(f"refusing to contact {address} ({ip}): {LOOPBACK_ONLY_ENV} is set, "
+                           "only 127.0.0.0/8 is allowed")
+    return ip
+
+
 class TcpLink:
     """One TCP connection to the controller's RCI port; `request()` sends a command and returns
     its reply frame. Thread-safe."""
@@ -42,6 +59,7 @@ class TcpLink:
         self._reader = wire.FrameReader()
         self._backlog: collections.deque[bytes] = collections.deque()
         self._command_id = 0
+        check_destination(address)
         try:
             sock = socket.create_connection((address, self.port), timeout=self.timeout)
         except OSError as e:
@@ -174,7 +192,7 @@ class UdpLink:
     def __init__(self, local_address: str = "0.0.0.0", local_port: int = 1337,
                  controller_address: str = "192.168.0.160", controller_port: int = 1337,
                  source_port: int | None = None) -> None:
-        self.controller_ip = _resolve_ipv4(controller_address)
+        self.controller_ip = check_destination(controller_address)
         self.controller_port = int(controller_port)
         self.source_port = source_port
         self._dest = (self.controller_ip, self.controller_port)

@@ -112,6 +112,7 @@ class CycleStats:
         self.controller_errors = 0
         self.late = 0
         self.refused = 0  # outputs the shaper refused (NaN, wrong length)
+        self.stale = 0  # states older than one already answered (duplicated/reordered), skipped
         self.last_fault = ""  # what the controller did wrong last (not written per cycle)
 
     def add(self, ns: int) -> None:
@@ -130,7 +131,7 @@ class CycleStats:
     def summary(self) -> dict:
         return {"cycles": self.count, "resends": self.resends,
                 "controller_errors": self.controller_errors, "late": self.late,
-                "refused": self.refused, "last_fault": self.last_fault,
+                "refused": self.refused, "stale": self.stale, "last_fault": self.last_fault,
                 "response": self.percentiles()}
 
 
@@ -241,6 +242,7 @@ class RealtimeLoop:
     def _check_errors(self) -> None:
         errors = self._state["errors"]
         if errors.any():
+            self._log()  # the last entry is the state that carried the error
             raise ControlError(wire.error_names(errors), self.recent())
 
     def run(self, controller: Controller) -> wire.RobotState:
@@ -254,9 +256,11 @@ class RealtimeLoop:
         self._cmd[...] = 0
         self.controller = controller
         controller.start(self._view)
+        self.udp.drain()  # states that queued while start() ran are stale: answer fresh ones
         last_id = int(self._state["message_id"])
         finishing = False
         late_run = 0
+        target = None  # the last output the shaper accepted (a finished motion settles on it)
         failed: BaseException | None = None
         perf = time.perf_counter_ns
         t_state = perf()
@@ -273,17 +277,21 @@ class RealtimeLoop:
                 continue
             t_state = perf()
             self._check_errors()
+            mid = int(self._state["message_id"])
+            if mid <= last_id:  # a duplicated or reordered datagram: never answer the past
+                self.stats.stale += 1
+                continue
+            steps = mid - last_id  # > 1 after lost states: the shaper differentiates over them
+            dt = steps * cycle
+            last_id = mid
             if self._next is not None:
                 controller, self._next = self._next, None
                 self.controller = controller
                 controller.start(self._view)
-            mid = int(self._state["message_id"])
-            dt = (mid - last_id) * cycle if mid > last_id else cycle
-            last_id = mid
             psi = None
             if finishing or self.stop_requested:
                 resting = failed or self.stop_requested or kind is OutputKind.TORQUE
-                shaped = shaper.hold() if resting else shaper.shape(target)
+                shaped = shaper.hold(steps) if resting else shaper.shape(target, steps)
                 finishing = True
             else:
                 try:
@@ -302,16 +310,16 @@ class RealtimeLoop:
                                                "cycles in a row")
                     else:
                         late_run = 0
-                    shaped = shaper.shape(out)
+                    shaped = shaper.shape(out, steps)
                     target = out
                 except ShapingError as e:
                     self.stats.refused += 1
                     self._fault(f"{controller.name}: {e}")
-                    shaped = shaper.hold()
+                    shaped = shaper.hold(steps)
                     failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
                 except Exception as e:  # noqa: BLE001 - a controller fault must not reach the robot
                     self._fault(f"{controller.name} raised {type(e).__name__}: {e}")
-                    shaped = shaper.hold()
+                    shaped = shaper.hold(steps)
                     failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
                 if failed:
                     finishing = True

@@ -190,6 +190,14 @@ class JointMotionGenerator:
         self._steps = round(self.duration / self._spec.cycle_time)
         self._k = 0
 
+    def samples(self, count: int = 100) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities (count x n) at evenly spaced instants of the planned move,
+        for checks that need the whole path (e.g. the TCP speed it implies)."""
+        if self._steps < 0:
+            raise RuntimeError("JointMotionGenerator.samples() before start()")
+        pv = [self._traj.at_time(t)[:2] for t in np.linspace(0.0, self.duration, count)]
+        return np.array([p for p, _ in pv]), np.array([v for _, v in pv])
+
     def step(self) -> tuple[np.ndarray, bool]:
         """The next cycle's joint position, and whether the move is finished (at q_goal)."""
         if self._steps < 0:
@@ -253,6 +261,12 @@ class CartesianMotionGenerator:
         _plan(self._otg, inp, self._traj, "Cartesian move")
         self.duration = float(self._traj.duration)
         self._steps = round(self.duration / self._spec.cycle_time)
+
+    @property
+    def path_rate_limits(self) -> tuple[float, float]:
+        """Upper bounds of the path parameter's first and second time derivative (after start)."""
+        inp = self._inp
+        return float(inp.max_velocity[0]), float(inp.max_acceleration[0])
 
     def pose_at(self, s: float) -> np.ndarray:
         """The pose at path parameter s (0 = start, 1 = goal)."""

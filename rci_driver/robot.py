@@ -64,6 +64,7 @@ class Robot:
         self._joint_limits = JointLimits(self.spec.q_max.copy(), self.spec.q_min.copy(), False)
         self._udp: UdpLink | None = None
         self._state_source = state_source
+        self._model = None
         self._tcp = TcpLink(address, port, tcp_timeout)
         try:
             if state_source is not None:
@@ -84,6 +85,16 @@ class Robot:
     @property
     def model_name(self) -> str:
         return self.spec.model
+
+    @property
+    def model(self):
+        """The arm's kinematics and dynamics (model.RobotModel) with the TCP and load this Robot
+        last set, as the SDK's Model is; built on first use (Pinocchio is not needed before)."""
+        if self._model is None:
+            from rci_driver.model import RobotModel
+
+            self._model = RobotModel(self.spec)
+        return self._model
 
     @property
     def tcp(self) -> TcpLink:
@@ -293,11 +304,13 @@ class Robot:
         """The tool frame: the TCP's pose relative to the flange (4x4)."""
         t = validate.pose("flange_T_tcp", flange_T_tcp)
         self._call(C.SET_COOR, tcp=t.ravel())
+        self.model.set_tcp(t)
 
     def set_load(self, mass, center, inertia) -> None:
         """Payload: mass (kg), centre of mass (3, m), inertia (3 diagonal or 9 values, kg m^2)."""
         m, c, i = validate.load(self.spec, mass, center, inertia)
         self._call(C.SET_LOAD, mass=m, center=c, inertia=i)
+        self.model.set_load(m, c, np.reshape(i, (3, 3)))
 
     def set_filters(self, joint_position_hz, cartesian_position_hz, torque_hz) -> None:
         """The controller's command low-pass cut-offs, Hz (1000 = off)."""

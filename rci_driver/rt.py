@@ -1,4 +1,4 @@
-"""Real-time scheduling for the thread that runs the 1 kHz cycle, and a report of what the OS allowed.
+"""Real-time scheduling for the 1 kHz thread, and a report of what the OS allowed.
 
 The robot's manual asks for a PREEMPT_RT kernel and real-time priority; we try, never require,
 and say exactly what we got so diagnostics can show it.

@@ -204,8 +204,39 @@ class _Child:
         self._publish_stats()
         self._set(moving=0, fault=event[2].encode()[:255])
         self.conn.send(event)
+        self._hold_until_stopped(self.loop)
+
+    def _hold_until_stopped(self, loop: RealtimeLoop, limit: float = 2.0) -> None:
+        """After a motion ended (at rest), answer each state with the last command until the
+        state shows that StopMove arrived (robot_mode no longer MOVE), a new request comes, or
+        `limit` s pass. The controller counts unanswered cycles of a motion as lost and raises
+        bit 19 after about 20 (rci-wire.md section 7); the parent's StopMove goes through a
+        pipe and TCP and can take longer than that on a busy machine."""
+        state, cmd = loop._state, loop._cmd
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline and not self._quit and self._pending is None:
+            if self.conn.poll():
+                self._handle(self.conn.recv())
+                continue
+            if not self.udp.recv_state(state, 0.01):
+                continue
+            t0 = time.perf_counter_ns()
+            if state["robot_mode"] != wire.RobotMode.MOVE or state["errors"].any():
+                self._publish(state, None, -1)
+                return
+            cmd["message_id"] = state["message_id"]
+            self.udp.send_command(cmd)
+            self._publish(state, cmd, time.perf_counter_ns() - t0)
 
     def main(self) -> None:
+        # The first np.percentile call imports lazily (~15 ms): do it now, not inside a cycle;
+        # likewise the controllers' modules (a hand-over builds its controller between cycles).
+        np.percentile(np.zeros(8), [50.0, 99.0, 99.9])
+        for factory in self.cfg.get("preload", ()):
+            try:
+                importlib.import_module(factory.partition(":")[0])
+            except Exception:  # noqa: BLE001, S110 - reported when the controller is built
+                pass
         rt = make_realtime(self.cfg["priority"], self.cfg["cpu"])
         self._set(fifo=int(rt.fifo), priority=rt.priority)
         self.conn.send(("ready", rt.as_dict()))
@@ -240,7 +271,9 @@ class RealtimeProcess:
     def __init__(self, model: str, controller_address: str, controller_port: int = 1337,
                  local_address: str = "0.0.0.0", local_port: int = 1337, priority: int = 80,
                  cpu: int | None = None, log_capacity: int = 8192,
-                 loop_config: LoopConfig | None = None) -> None:
+                 loop_config: LoopConfig | None = None, preload: tuple[str, ...] = ()) -> None:
+        """`preload`: controller factories ("module:Class") whose modules the child imports at
+        start, so that building one later (a run or a hand-over) does not import in a cycle."""
         self.spec = load_spec(model)
         self.packing = wire.JointPacking(self.spec.wire_slots)
         self.status_shm = Snapshot(STATUS_DTYPE)
@@ -249,7 +282,8 @@ class RealtimeProcess:
         self._cfg = dict(model=model, controller_address=controller_address,
                          controller_port=controller_port, local_address=local_address,
                          local_port=local_port, priority=priority, cpu=cpu,
-                         log_capacity=log_capacity, loop_config=loop_config)
+                         log_capacity=log_capacity, loop_config=loop_config,
+                         preload=tuple(preload))
         self._status = np.zeros((), STATUS_DTYPE)
         self._setpoint = np.zeros((), SETPOINT_DTYPE)
         self._conn = None

@@ -23,23 +23,32 @@ The rate limiter picks one of three modes every cycle:
          offset left behind by switching onto the target fades within the stream's unused
          budget. A smooth, feasible trajectory is not altered at all: no lag, no rounding.
 - chase: otherwise Ruckig (online, full limits) drives the command to the target as a point goal.
-         It starts from the state of the parabola through the last three commands, so the
-         finite differences stay bounded across the switch. A step becomes a time-optimal
-         S-curve. Streams that are never feasible (white noise, coarse staircases) are chased
-         the same way: safe and without overshoot, but lagging by the braking distance.
+         It starts from the state that continues the finite differences of the last three
+         commands (the parabola through them), so they stay bounded across the switch. A step
+         becomes a time-optimal S-curve. Streams that are never feasible (white noise, coarse
+         staircases) are chased the same way: safe and without overshoot, but lagging by the
+         braking distance.
 - merge: once the target has been a feasible *moving* stream for MERGE_AFTER cycles (at most
          RHO_MAX of the limits), the command becomes target + d. Ruckig drives the offset d to
          exactly zero using the part of the budget the stream leaves unused, then pass takes
          over. A point-goal chase would trail a moving target by its braking distance forever.
 Pass and merge candidates are checked by finite differences before they are sent. Chase and
-hold samples are exact samples of one continuous jerk-limited profile, and the finite
-differences of such samples cannot exceed the profile's limits.
+hold samples are exact samples of one continuous jerk-limited profile, and on an even spacing
+the finite differences of such samples cannot exceed the profile's limits.
+
+Lost states: the controller differentiates over the time between the states the commands
+answer ((id - id_prev) x cycle). shape()/hold() therefore take `cycles`, the cycles since the
+last command (1 normally; message_id - last answered id after a lost state). The checks use the
+controller's own formulas for that spacing, and Ruckig samples its profile that far ahead. For
+IRREGULAR cycles afterwards chase samples are verified too (see _project).
 
 Cartesian poses use the same machine on 6 coordinates: position, and the running sum of the
 body-frame rotation increments log3(R_prev^T R). Their finite differences are the translational
 and rotational velocity, acceleration and jerk, checked as vector norms. Chase runs Ruckig in a
-rotation chart re-anchored at the last command every cycle (rates carried over to first order in
-the one-cycle increment), with per-axis limits of limit/sqrt(3) so the norms stay inside.
+rotation chart re-anchored at the last command every cycle, with per-axis limits of
+limit/sqrt(3) so the norms stay inside. The rates are carried over to first order in the
+one-cycle increment, so the rotation limits get CHART_SLACK. Cartesian chase paths are
+time-synchronised but not straight; use CartesianMotionGenerator for a straight line.
 """
 
 from __future__ import annotations
@@ -65,6 +74,7 @@ MERGE_AFTER = 10  # cycles of a feasible moving target before merging
 CHART_SLACK = 1e-3  # Cartesian chase: rotation limits kept this much further in (see below)
 REBASE = 4096  # cycles between re-basing the Cartesian rotation sums
 MAX_CYCLES = 100_000  # cycles one call may cover
+IRREGULAR = 30  # cycles after a lost state during which chase/hold samples are verified too
 REST = 1e-12  # command change per cycle (rad, m) below which the output is at rest
 MODES = ("pass", "merge", "chase", "hold")
 _PASS, _MERGE, _CHASE, _HOLD = range(4)
@@ -136,11 +146,15 @@ def _stencils(h: float, k0: int = 1, k1: int = 1, k2: int = 1) -> np.ndarray:
 
 
 def _seeding(h: float, k1: int = 1, k2: int = 1) -> np.ndarray:
-    """(p, v, a) at p1 from rows [p3, p2, p1] spaced k2, k1 cycles: the state of the parabola
-    through them, which a Ruckig profile must start from to continue their differences."""
-    t = np.array([-(k1 + k2) * h, -k1 * h, 0.0])
-    c = np.linalg.inv(np.vander(t, 3, increasing=True))  # rows: coefficients of 1, t, t^2
-    return np.stack([c[0], c[1], 2.0 * c[2]])
+    """(p, v, a) at p1 from rows [p3, p2, p1] spaced k2, k1 cycles: the state a Ruckig profile
+    must start from so that its samples continue the controller's differences (v1 = dp/dt,
+    a1 = dv/mean dt) without a step: p = p1, a = a1, v = v1 + a1 dt/2 (uniform spacing: the
+    parabola through the three points)."""
+    d1, d2 = k1 * h, k2 * h
+    v1 = np.array([0.0, -1.0, 1.0]) / d1
+    v2 = np.array([-1.0, 1.0, 0.0]) / d2
+    a1 = (v1 - v2) / ((d1 + d2) / 2.0)
+    return np.stack([np.array([0.0, 0.0, 1.0]), v1 + a1 * d1 / 2.0, a1])
 
 
 @lru_cache(maxsize=256)
@@ -213,6 +227,7 @@ class _Machine:
         self._h, self._m = h, m
         self._box = np.stack([box[0], box[0], box[1], box[2]])  # per coordinate (v, vc, a, j)
         self._stale = False  # the chase profile no longer matches the commands sent
+        self._irregular = IRREGULAR  # cycles since the spacing of the commands was uneven
         self._usage = usage
         self._k1 = self._k2 = self._k0 = 1  # cycles between the history rows, and to this one
         self._uniform = self._K, self._E = _timing(h, 1, 1, 1)
@@ -243,14 +258,17 @@ class _Machine:
         self._mode, self._feasible, self._synced, self._ready = _PASS, 0, 3, True
         self._k0 = self._k1 = self._k2 = 1
         self._K, self._E = self._uniform
+        self._stale, self._irregular = False, IRREGULAR
 
     def _begin(self, cycles: int) -> None:
         """This command comes `cycles` after the last: pick the stencils for that spacing."""
         k0 = self._k0 = cycles if cycles == 1 else check_cycles(cycles)
         if k0 == 1 and self._k1 == 1 and self._k2 == 1:
             self._K, self._E = self._uniform
+            self._irregular += 1
         else:
             self._K, self._E = _timing(self._h, k0, self._k1, self._k2)
+            self._irregular = 0
 
     @property
     def velocity(self) -> np.ndarray:
@@ -373,26 +391,41 @@ class _Machine:
         out.pass_to_input(inp)
         self._g_chase_sample(inp, out)
         self._stale = False
-        if self._K is not self._uniform[0] and self._usage(self._hist, self._K) > 1.0:
+        if self._irregular < IRREGULAR and self._usage(self._hist, self._K) > 1.0:
             self._project()
 
     def _project(self) -> None:
         """Move _hist[3] into the box where every finite difference is inside its limit.
 
-        Needed after lost states only: over unequal spacings the controller's third difference
-        (dividing by the mean of the latest two intervals) reads up to (3 + g)/4 times the
-        true jerk of the samples, g cycles being the gap two steps back. Each difference is
-        affine in the new sample with a positive slope, so the feasible set is an interval per
-        coordinate. The chase profile restarts from the commands next cycle."""
+        Needed after lost states only (checked for IRREGULAR cycles after one): over unequal
+        spacings the controller's third difference (it divides by the mean of the latest two
+        intervals) reads up to (3 + g)/4 times the true jerk of the samples, g cycles being the
+        gap two steps back. Each difference is affine in the new sample, so each limit is an
+        interval per coordinate; they are intersected in the order jerk, acceleration, the
+        velocity still to come (|vc| + |a| a_max/2j, a linear bound of |vc| + a^2/2j), vc, v,
+        skipping any that no longer fits. The chase profile restarts from the commands."""
         k, hist, box = self._K, self._hist, self._box
-        f = k @ hist
-        slope = k[:, 3:4]
+        f = k @ hist  # rows v, vc, a, j at the current candidate p
         p = hist[3]
-        lo = (p + (-box - f) / slope).max(axis=0)
-        hi = (p + (box - f) / slope).min(axis=0)
-        jlo, jhi = p + (-box[3] - f[3]) / slope[3], p + (box[3] - f[3]) / slope[3]
-        empty = lo > hi  # cannot have all: keep the jerk (and the nearest of the rest)
-        lo[empty], hi[empty] = jlo[empty], jhi[empty]
+        c = self._box[2] / (2.0 * self._box[3])  # a_max / 2 j_max
+        rows = ((f[3], k[3, 3], box[3]), (f[2], k[2, 3], box[2]),
+                (f[1] + c * f[2], k[1, 3] + c * k[2, 3], box[0]),
+                (f[1] - c * f[2], k[1, 3] - c * k[2, 3], box[0]),
+                (f[1], k[1, 3], box[0]), (f[0], k[0, 3], box[0]))
+        lo = np.full_like(p, -np.inf)
+        hi = np.full_like(p, np.inf)
+        for value, slope, limit in rows:  # |value + slope (x - p)| <= limit
+            with np.errstate(divide="ignore", invalid="ignore"):
+                e1 = p + (-limit - value) / slope
+                e2 = p + (limit - value) / slope
+            r_lo, r_hi = np.minimum(e1, e2), np.maximum(e1, e2)
+            flat = np.abs(slope) < 1e-12  # this limit does not depend on x here
+            r_lo = np.where(flat, -np.inf, r_lo)
+            r_hi = np.where(flat, np.inf, r_hi)
+            n_lo, n_hi = np.maximum(lo, r_lo), np.minimum(hi, r_hi)
+            fits = n_lo <= n_hi
+            lo = np.where(fits, n_lo, lo)
+            hi = np.where(fits, n_hi, hi)
         np.minimum(np.maximum(p, lo, out=p), hi, out=p)
         self._g_moved()
         self._stale = True

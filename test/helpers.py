@@ -52,6 +52,7 @@ def ros_env(base: dict[str, str] | None = None, domain: int | None = None) -> di
         RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
         ROS_DOMAIN_ID=str(domain_id() if domain is None else domain),
         AMENT_PREFIX_PATH=sys.prefix,
+        RCI_DRIVER_LOOPBACK_ONLY="1",  # the client refuses any robot address outside 127/8
     )
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the discovery range
     return env

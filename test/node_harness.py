@@ -89,13 +89,15 @@ class NodeUnderTest:
     """Simulator + node subprocess + a client node spinning in a thread of the test process."""
 
     def __init__(self, model: str = "xMatePro7", params: dict | None = None,
-                 plugins: bool = True, domain: int | None = None, namespace: str = "") -> None:
+                 plugins: bool = True, domain: int | None = None, namespace: str = "",
+                 loss_threshold: int = 20) -> None:
         self.model = model
         self.ns = namespace  # e.g. "/second": topics /second/joint_states, node /second/rci_driver
         self.node_name = f"{namespace}{NODE}"
         self.params = dict(params or {})
         self.plugins = plugins
         self.domain = domain
+        self.loss_threshold = loss_threshold
         self.sim: SimProcess | None = None
         self.proc: subprocess.Popen | None = None
         self._log = None
@@ -106,7 +108,7 @@ class NodeUnderTest:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        self.sim = SimProcess(self.model).start()
+        self.sim = SimProcess(self.model, loss_threshold=self.loss_threshold).start()
         sim = self.sim
         params = {"robot_address": sim.address, "robot_port": sim.port,
                   "local_address": sim.client_address, "local_port": sim.client_port,
@@ -130,7 +132,7 @@ class NodeUnderTest:
         os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
         if not rclpy.ok():
             rclpy.init()
-        self.client = rclpy.create_node(f"rci_test_client_{os.getpid()}")
+        self.client = rclpy.create_node(f"rci_test_client_{os.getpid()}_{id(self) % 100000}")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.client)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)
@@ -181,7 +183,7 @@ class NodeUnderTest:
         return rc
 
     # -- ROS helpers --------------------------------------------------------------------------
-    def call(self, srv_type, name: str, request=None, timeout: float = 15.0, **fields):
+    def call(self, srv_type, name: str, /, request=None, timeout: float = 15.0, **fields):
         cli = self.client.create_client(srv_type, f"{self.node_name}/{name}")
         try:
             if not cli.wait_for_service(timeout):

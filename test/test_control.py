@@ -21,8 +21,8 @@ from rci_driver.robot import Robot
 from rci_driver.sim import SimProcess
 from rci_driver.spec import MODELS, load_spec
 
-SIM_ARGS = ("--rt-priority", "0", "--motors-on")
-PRIO = 0  # tests share 2 cores with other tests; timing is measured in bench/, not here
+SIM_ARGS = ("--motors-on",)  # the simulator runs SCHED_FIFO 80 as the robot would
+PRIO = 40  # below the simulator, as in the sim tests; timing is measured in bench/, not here
 CM = wire.ControllerMode
 MM = wire.StartMotionMode
 
@@ -99,11 +99,15 @@ def test_unshaped_step_trips_the_simulator(sim, robot):
     udp.drain()
     assert udp.recv_state(state, 0.1)
     cmd = wire.new_command()
-    cmd["message_id"] = state["message_id"]
     cmd["q_c"] = state["q"]
-    cmd["q_c"][0] += 0.05
-    udp.send_command(cmd)
-    time.sleep(0.1)
+    cmd["toolTobase_pos_c"] = state["toolTobase_pos_m"]
+    for k in range(30):  # hold still for a few cycles, then jump 0.05 rad in one cycle
+        if k == 20:
+            cmd["q_c"][0] += 0.05
+        cmd["message_id"] = state["message_id"]
+        udp.send_command(cmd)
+        udp.recv_state(state, 0.01)
+    time.sleep(0.05)
     bits = errors(sim)
     robot.stop_move()
     assert "kCommandJointVelocityLimitsViolation" in bits
@@ -119,7 +123,7 @@ def test_nan_refused_and_arm_held(sim, robot, bad):
         return out
 
     robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
-    with pytest.raises(ControlError, match=r"q\[2\]|index 2|joint 3"):
+    with pytest.raises(ControlError, match=r"q_target\[2\] is (nan|inf)"):
         control.control(robot, poison, priority=PRIO)
     assert robot.last_loop.stats.refused >= 1
     assert errors(sim) == []

@@ -310,7 +310,7 @@ def joint_scenario(spec, sh, ids):
         elif i < 3000:
             yield None  # no command from the caller: hold
         else:
-            yield 0.5 * sh.q_min
+            yield 0.5 * sh.q_max
 
 
 @pytest.mark.parametrize("model", ["xMatePro7", "xMate3"])
@@ -330,7 +330,7 @@ def test_lost_states_pass_the_controllers_checks(model):
         problem = chk.joint_motion(out, int(cid))
         assert problem is None, f"{problem.name}: {problem.detail} (mode {sh.mode})"
     assert modes == {"pass", "merge", "chase", "hold"}
-    np.testing.assert_allclose(out, 0.5 * sh.q_min, atol=1e-12)
+    np.testing.assert_allclose(out, 0.5 * sh.q_max, atol=1e-12)
 
 
 def test_ignoring_lost_states_trips_the_controllers_checks():
@@ -340,14 +340,12 @@ def test_ignoring_lost_states_trips_the_controllers_checks():
     ids = message_ids(4500, seed=spec.n)
     sh.reset(np.zeros(spec.n))
     chk = controller_checks(spec, np.zeros(spec.n))
-    problems = []
     for cid, x in zip(ids, joint_scenario(spec, sh, ids)):
         out = sh.hold() if x is None else sh.shape(x)
         problem = chk.joint_motion(out, int(cid))
         if problem is not None:
-            problems.append(problem.name)
-            chk.start(out, np.eye(4))
-    assert "kCommandJointAccelerationDiscontinuity" in problems
+            break
+    assert problem is not None and problem.name == "kCommandJointAccelerationDiscontinuity"
 
 
 def test_lost_states_cartesian_and_torque_pass_the_controllers_checks():
@@ -386,6 +384,37 @@ def test_lost_states_cartesian_and_torque_pass_the_controllers_checks():
         sh.shape(far, 0)
     with pytest.raises(ValueError, match=r"cycles 1\.5 must be a whole number"):
         tq.shape(np.zeros(7), 1.5)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(segments=segments, model=st.sampled_from(MODELS), cutoff=st.sampled_from([1000.0, 80.0]),
+       seed=st.integers(0, 2**16))
+def test_any_sequence_with_lost_states_passes_the_controllers_checks(segments, model, cutoff,
+                                                                     seed):
+    spec = load_spec(model)
+    sh = JointShaper(spec, ShapingConfig(cutoff_hz=cutoff))
+    rng = np.random.default_rng(seed)
+    mid, half = (spec.q_max + spec.q_min) / 2, (spec.q_max - spec.q_min) / 2
+    sh.reset(mid)
+    chk = controller_checks(spec, mid)
+    cid = 0
+    for kind, length, u in segments:
+        w = rng.uniform(1.0, 8.0, spec.n)
+        amp = (2.0 if kind == "fast" else 0.7) * np.minimum.reduce(
+            [sh.max_velocity / w, sh.max_acceleration / w**2, sh.max_jerk / w**3])
+        base, goal = sh.position, mid + 1.2 * u * half
+        for i in range(length):
+            k = int(rng.integers(2, 5)) if cid and rng.random() < 0.05 else 1
+            cid += k
+            if kind == "hold":
+                out = sh.hold(k)
+            elif kind == "step":
+                out = sh.shape(goal, k)
+            else:
+                x = base + u * amp * np.sin(w * i * H)
+                out = sh.shape(x + rng.normal(0, 1e-3, spec.n) if kind == "noise" else x, k)
+            problem = chk.joint_motion(out, cid)
+            assert problem is None, f"{problem.name}: {problem.detail} ({kind}, {sh.mode})"
 
 
 # --- Cartesian ---------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from test_sim_support import RawClient, drive, error_bits
+from test_sim_support import RawClient, drive, error_bits, realtime
 
 from rci_driver import wire
 from rci_driver.sim import SimControlError, SimProcess
@@ -30,7 +30,8 @@ def sim():
 def client(sim):
     sim.control.reset(motors_on=True)
     c = RawClient(sim)
-    yield c
+    with realtime():
+        yield c
     c.close()
 
 
@@ -225,28 +226,29 @@ def test_control_interface_errors(sim):
 def test_reboot_drops_tcp_pauses_the_stream_and_comes_back_unpowered():
     with SimProcess("xMate7", extra_args=["--reboot-seconds", "1.0", "--motors-on"]) as sim:
         client = RawClient(sim)
-        try:
-            assert client.status(C.GET_MOTOR_STATE) == 1
-            assert client.status(C.SET_COLLISION_BEHAVIOR,
-                                 thresholds=[10, 10, 10, 10, 10, 10, 0]) == 0
-            assert client.status(C.REBOOT_ROBOT) == 0
-            client.tcp.settimeout(2)
-            assert client.tcp.recv(100) == b""  # dropped after the reply
-            with pytest.raises(ConnectionRefusedError):
-                socket.create_connection((sim.address, sim.port), timeout=1).close()
-            client.flush()
-            with pytest.raises(TimeoutError):
-                client.recv_state(0.5)
-            t0 = time.monotonic()
-            s = client.recv_state(2.0)  # the stream resumes
-            assert time.monotonic() - t0 < 1.0
-            assert s["robot_mode"] == wire.RobotMode.IDLE and not s["errors"].any()
-            client.connect()
-            assert client.status(C.GET_MOTOR_STATE) == 0
-            st = sim.control.status()
-            assert st["settings"]["collision_thresholds"] == [75, 75, 45, 30, 30, 20]
-        finally:
-            client.close()
+        with realtime():
+            try:
+                assert client.status(C.GET_MOTOR_STATE) == 1
+                assert client.status(C.SET_COLLISION_BEHAVIOR,
+                                     thresholds=[10, 10, 10, 10, 10, 10, 0]) == 0
+                assert client.status(C.REBOOT_ROBOT) == 0
+                client.tcp.settimeout(2)
+                assert client.tcp.recv(100) == b""  # dropped after the reply
+                with pytest.raises(ConnectionRefusedError):
+                    socket.create_connection((sim.address, sim.port), timeout=1).close()
+                client.flush()
+                with pytest.raises(TimeoutError):
+                    client.recv_state(0.5)
+                t0 = time.monotonic()
+                s = client.recv_state(2.0)  # the stream resumes
+                assert time.monotonic() - t0 < 1.0
+                assert s["robot_mode"] == wire.RobotMode.IDLE and not s["errors"].any()
+                client.connect()
+                assert client.status(C.GET_MOTOR_STATE) == 0
+                st = sim.control.status()
+                assert st["settings"]["collision_thresholds"] == [75, 75, 45, 30, 30, 20]
+            finally:
+                client.close()
 
 
 # -- the four models ---------------------------------------------------------------------------
@@ -258,29 +260,30 @@ def test_each_model(model):
     with SimProcess(model, loss_threshold=500) as sim:
         sim.control.set_motor_power(True)
         client = RawClient(sim)
-        try:
-            s = client.fresh_state()
-            for name in wire.JOINT_FIELDS:
+        with realtime():
+            try:
+                s = client.fresh_state()
+                for name in wire.JOINT_FIELDS:
+                    if spec.n == 6:
+                        assert s[name][6] == 0.0, name  # the unused slot stays zero
+                q = client.q(s)
+                assert np.all(q > spec.q_min) and np.all(q < spec.q_max)
+                dh = client.request(C.LOAD_ROBOT_MODEL).fields["dh_param"]
+                np.testing.assert_array_equal(dh[7 + spec.wire_slots], spec.dh_d)
                 if spec.n == 6:
-                    assert s[name][6] == 0.0, name  # the unused slot stays zero
-            q = client.q(s)
-            assert np.all(q > spec.q_min) and np.all(q < spec.q_max)
-            dh = client.request(C.LOAD_ROBOT_MODEL).fields["dh_param"]
-            np.testing.assert_array_equal(dh[7 + spec.wire_slots], spec.dh_d)
-            if spec.n == 6:
-                assert s["psi_m"] == 0.0 and s["psi_c"] == 0.0  # no elbow angle
-            q0 = q.copy()
-            start(client)
-            goal = q0 + 0.05
-            states = drive(client, "joint",
-                           lambda t: q0 + (goal - q0) * min(t / 0.3, 1.0) ** 2 * (3 - 2 * min(
-                               t / 0.3, 1.0)), 500)
-            assert not states[-1]["errors"].any(), wire.error_names(states[-1]["errors"])
-            assert np.abs(client.q(states[-1]) - goal).max() < 2e-3
-            if spec.n == 6:
-                assert all(st[name][6] == 0.0 for st in states for name in wire.JOINT_FIELDS)
-        finally:
-            client.close()
+                    assert s["psi_m"] == 0.0 and s["psi_c"] == 0.0  # no elbow angle
+                q0 = q.copy()
+                start(client)
+                goal = q0 + 0.05
+                states = drive(client, "joint",
+                               lambda t: q0 + (goal - q0) * min(t / 0.3, 1.0) ** 2 * (3 - 2 * min(
+                                   t / 0.3, 1.0)), 500)
+                assert not states[-1]["errors"].any(), wire.error_names(states[-1]["errors"])
+                assert np.abs(client.q(states[-1]) - goal).max() < 2e-3
+                if spec.n == 6:
+                    assert all(st[name][6] == 0.0 for st in states for name in wire.JOINT_FIELDS)
+            finally:
+                client.close()
 
 
 # -- command line ------------------------------------------------------------------------------

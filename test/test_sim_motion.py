@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from test_sim_support import RawClient, drive, error_bits
+from test_sim_support import RawClient, drive, error_bits, realtime
 
 from rci_driver import wire
 from rci_driver.sim import SimProcess
@@ -21,10 +21,16 @@ C = wire.Command
 B = wire.ErrorBit
 
 
+def joint1(q0, x: float) -> np.ndarray:
+    return q0 + np.r_[x, np.zeros(len(q0) - 1)]
+
+
 @pytest.fixture(scope="module")
 def sim():
-    # a generous loss threshold: the Python test client is not real-time (bit 19 has its own test)
-    with SimProcess("xMatePro7", loss_threshold=500) as s:
+    # The test process is not real-time: a generous loss threshold (bit 19 has its own tests)
+    # and start tolerance (a first answer that comes a few ms late starts a ramp a little in).
+    with SimProcess("xMatePro7", loss_threshold=500,
+                    extra_args=["--start-tolerance", "0.2"]) as s:
         yield s
 
 
@@ -32,7 +38,8 @@ def sim():
 def client(sim):
     sim.control.reset(motors_on=True)
     c = RawClient(sim)
-    yield c
+    with realtime():
+        yield c
     c.close()
 
 
@@ -44,25 +51,6 @@ def start(client, ctrl: int, motion: int) -> np.ndarray:
 def bits_after(states) -> list[int]:
     return error_bits(states[-1])
 
-
-def late(t: float) -> float:
-    """Violating trajectories hold still for 20 ms first, so the start check passes even when
-    the test process's first answers come too late to run."""
-    return max(0.0, t - 0.02)
-
-
-def s_start(t: float, jerk: float, acc: float) -> float:
-    """Distance from rest with jerk `jerk` until the acceleration is `acc`, then constant
-    acceleration: smooth up to the limit a test wants to break, so only that one breaks."""
-    t1 = acc / jerk
-    if t <= t1:
-        return jerk * t**3 / 6
-    dt = t - t1
-    return jerk * t1**3 / 6 + jerk * t1**2 / 2 * dt + acc / 2 * dt**2
-
-
-def joint1(q0, x: float) -> np.ndarray:
-    return q0 + np.r_[x, np.zeros(len(q0) - 1)]
 
 
 # -- following --------------------------------------------------------------------------------
@@ -241,25 +229,25 @@ def test_bit7_commanded_joint_position_beyond_soft_limit(client, sim):
     up = client.spec.q_max.copy()
     up[0] = q0[0] + 0.003
     assert client.status(C.SET_JOINT_LIMIT, upper=up, lower=client.spec.q_min) == 0
-    _violation(client, sim, "joint", lambda t: joint1(q0, s_start(late(t), 1000, 2)),
+    _violation(client, sim, "joint", lambda t: joint1(q0, 0.3 * t),
                B.COMMAND_JOINT_POSITION, (0, 1))
 
 
 def test_bit7_first_command_away_from_the_measured_position(client, sim):
     q0 = _q0(client)
-    st = _violation(client, sim, "joint", lambda t: q0 + 0.1, B.COMMAND_JOINT_POSITION, (0, 1))
+    st = _violation(client, sim, "joint", lambda t: q0 + 0.3, B.COMMAND_JOINT_POSITION, (0, 1))
     assert "first command" in st["last_error"]["detail"]
 
 
 def test_bit10_commanded_joint_velocity(client, sim):
     q0 = _q0(client)
-    _violation(client, sim, "joint", lambda t: joint1(q0, s_start(late(t), 4000, 14)),
+    _violation(client, sim, "joint", lambda t: joint1(q0, 3.0 * t),
                B.COMMAND_JOINT_VELOCITY, (0, 1))
 
 
 def test_bit12_commanded_joint_acceleration(client, sim):
     q0 = _q0(client)
-    _violation(client, sim, "joint", lambda t: joint1(q0, s_start(late(t), 4000, 20)),
+    _violation(client, sim, "joint", lambda t: joint1(q0, 15.0 * t * t),
                B.COMMAND_JOINT_ACCELERATION, (0, 1))
 
 
@@ -268,13 +256,13 @@ def test_bit14_commanded_joint_jerk(client, sim):
     w = 600.0  # acceleration amplitude 12 < 15 rad/s^2, jerk amplitude 7200 > 5000 rad/s^3
     a = 12.0 / w**2
     _violation(client, sim, "joint",
-               lambda t: q0 + np.r_[a * (1 - math.cos(w * late(t))), np.zeros(6)],
+               lambda t: joint1(q0, a * math.sin(w * t)),
                B.COMMAND_JOINT_JERK, (0, 1))
 
 
 def test_joint_limits_also_hold_in_joint_impedance(client, sim):
     q0 = _q0(client)
-    _violation(client, sim, "joint", lambda t: joint1(q0, s_start(late(t), 4000, 14)),
+    _violation(client, sim, "joint", lambda t: joint1(q0, 3.0 * t),
                B.COMMAND_JOINT_VELOCITY, (2, 1))
 
 
@@ -290,13 +278,13 @@ def _moved(T0, dx):
 
 def test_bit11_commanded_cartesian_velocity(client, sim):
     T0 = _pose0(client)
-    _violation(client, sim, "cartesian", lambda t: _moved(T0, s_start(late(t), 4000, 9)),
-               B.COMMAND_CARTESIAN_VELOCITY, (3, 2))
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 1.5 * t),
+               B.COMMAND_CARTESIAN_VELOCITY, (1, 2))
 
 
 def test_bit13_commanded_cartesian_acceleration(client, sim):
     T0 = _pose0(client)
-    _violation(client, sim, "cartesian", lambda t: _moved(T0, s_start(late(t), 4000, 20)),
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 10.0 * t * t),
                B.COMMAND_CARTESIAN_ACCELERATION, (3, 2))
 
 
@@ -304,7 +292,7 @@ def test_bit13_commanded_cartesian_jerk(client, sim):
     T0 = _pose0(client)
     w = 1000.0  # acceleration amplitude 8 < 10 m/s^2, jerk amplitude 8000 > 5000 m/s^3
     _violation(client, sim, "cartesian",
-               lambda t: _moved(T0, 8.0 / w**2 * (1 - math.cos(w * late(t)))),
+               lambda t: _moved(T0, 8.0 / w**2 * math.sin(w * t)),
                B.COMMAND_CARTESIAN_ACCELERATION, (1, 2))
     assert "jerk" in sim.control.status()["last_error"]["detail"]
 
@@ -325,7 +313,7 @@ def test_bit8_commanded_tcp_leaves_the_cartesian_box(client, sim):
     T0 = _pose0(client)
     assert client.status(C.SET_CARTESIAN_LIMIT, size=[0.02, 1, 1], frame=T0.ravel(),
                          activation=1) == 0
-    _violation(client, sim, "cartesian", lambda t: _moved(T0, s_start(late(t), 1000, 2)),
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 0.3 * t),
                B.COMMAND_CARTESIAN_POSITION, (1, 2))
 
 
@@ -351,7 +339,7 @@ def test_bit18_commanded_torque_range(client, sim):
 
 
 def test_bit17_commanded_torque_rate(client, sim):
-    _violation(client, sim, "torque", lambda t: np.r_[2000.0 * late(t), np.zeros(6)],
+    _violation(client, sim, "torque", lambda t: np.r_[2000.0 * t, np.zeros(6)],
                B.COMMAND_TORQUE_RATE, (4, 0))
 
 
@@ -361,7 +349,7 @@ def test_bit0_and_bit3_measured_position_and_velocity(client, sim):
     up[6] = q0[6] + 0.05
     assert client.status(C.SET_JOINT_LIMIT, upper=up, lower=client.spec.q_min) == 0
     def ramp(top):  # the torque rate stays within the wrist's 1000 Nm/s
-        return lambda t: np.r_[np.zeros(6), min(400.0 * late(t), top)]
+        return lambda t: np.r_[np.zeros(6), min(400.0 * t, top)]
 
     # 0.1 Nm against 0.3 Nm s/rad of friction: at most 0.33 rad/s, so the position limit first
     _violation(client, sim, "torque", ramp(0.1), B.ACTUAL_JOINT_POSITION, (4, 0), cycles=1500)
@@ -377,38 +365,40 @@ def test_bit19_after_too_many_missed_cycles():
     with SimProcess("xMate3", loss_threshold=20, extra_args=["--arm-timeout", "0.5"]) as sim:
         sim.control.set_motor_power(True)
         client = RawClient(sim)
-        try:
-            q0 = client.q(start(client, 0, 1))
-            t0 = time.monotonic()
-            time.sleep(0.3)  # silence after StartMove is tolerated (not armed yet)
-            st = sim.control.status()
-            assert st["moving"] and not st["armed"] and not st["errors"]
-            drive(client, "joint", lambda t: q0, 100)
-            st = sim.control.status()
-            assert st["armed"] and st["moving"]
-            s = client.wait_state(lambda s: s["errors"].any(), timeout=2)  # now stop answering
-            assert error_bits(s) == [B.INSTABILITY]
-            assert time.monotonic() - t0 < 2.0
-            st = sim.control.status()
-            assert st["counters"]["longest_miss_run"] == 21
-            assert not st["moving"] and st["robot_mode"] == "REFLEX"
-            assert s["control_command_success_rate"] < 1.0
-        finally:
-            client.close()
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                t0 = time.monotonic()
+                time.sleep(0.3)  # silence after StartMove is tolerated (not armed yet)
+                st = sim.control.status()
+                assert st["moving"] and not st["armed"] and not st["errors"]
+                drive(client, "joint", lambda t: q0, 100)
+                st = sim.control.status()
+                assert st["armed"] and st["moving"]
+                s = client.wait_state(lambda s: s["errors"].any(), timeout=2)  # now stop answering
+                assert error_bits(s) == [B.INSTABILITY]
+                assert time.monotonic() - t0 < 2.0
+                st = sim.control.status()
+                assert st["counters"]["longest_miss_run"] == 21
+                assert not st["moving"] and st["robot_mode"] == "REFLEX"
+                assert s["control_command_success_rate"] < 1.0
+            finally:
+                client.close()
 
 
 def test_silence_after_start_move_until_the_arm_timeout():
     with SimProcess("xMatePro3", loss_threshold=20, extra_args=["--arm-timeout", "1.2"]) as sim:
         sim.control.set_motor_power(True)
         client = RawClient(sim)
-        try:
-            start(client, 0, 1)
-            time.sleep(1.0)  # the vendor client sleeps 1 s after StartMove
-            assert not sim.control.status()["errors"]
-            s = client.wait_state(lambda s: s["errors"].any(), timeout=2)
-            assert error_bits(s) == [B.INSTABILITY]
-        finally:
-            client.close()
+        with realtime():
+            try:
+                start(client, 0, 1)
+                time.sleep(1.0)  # the vendor client sleeps 1 s after StartMove
+                assert not sim.control.status()["errors"]
+                s = client.wait_state(lambda s: s["errors"].any(), timeout=2)
+                assert error_bits(s) == [B.INSTABILITY]
+            finally:
+                client.close()
 
 
 # -- the vendor client's start (rci-wire.md 6.2 and 6.7) --------------------------------------
@@ -452,10 +442,10 @@ def test_strict_start_refuses_a_start_with_velocity():
     with SimProcess("xMatePro7", loss_threshold=500, extra_args=["--strict-start"]) as sim:
         sim.control.set_motor_power(True)
         client = RawClient(sim)
-        try:
-            q0 = client.q(start(client, 0, 1))
-            states = drive(client, "joint", lambda t: q0 + np.r_[0.05 * (t + 0.001), np.zeros(6)],
-                           100)
-            assert error_bits(states[-1]) == [B.COMMAND_JOINT_ACCELERATION]
-        finally:
-            client.close()
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                states = drive(client, "joint", lambda t: joint1(q0, 0.05 * (t + 0.001)), 100)
+                assert error_bits(states[-1]) == [B.COMMAND_JOINT_ACCELERATION]
+            finally:
+                client.close()

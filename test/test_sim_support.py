@@ -9,11 +9,25 @@ from __future__ import annotations
 import select
 import socket
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import rt, wire
 from rci_driver.spec import load_spec
+
+
+@contextmanager
+def realtime(priority: int = 40):
+    """Run the test's answering loop at SCHED_FIFO (below the simulator's 80) when allowed: a
+    busy machine must not make the test client miss cycles. Everything here blocks on sockets
+    with timeouts, so nothing can spin at that priority."""
+    status = rt.make_realtime(priority)
+    try:
+        yield status
+    finally:
+        if status.fifo:
+            rt.make_normal()
 
 
 class RawClient:

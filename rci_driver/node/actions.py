@@ -48,8 +48,18 @@ class Actions:
         ]
 
     def _execute(self, work):
+        def guarded(goal_handle):
+            try:
+                return work(goal_handle)
+            except Exception as e:  # noqa: BLE001 - a bug must still end the goal with a reason
+                self.d.log.error(f"action: {type(e).__name__}: {e}")
+                res = (MoveJoints if isinstance(goal_handle.request, MoveJoints.Goal)
+                       else MoveCartesian).Result()
+                res.message = f"internal error: {type(e).__name__}: {e}"
+                return "aborted", res
+
         async def execute(goal_handle):
-            outcome, result = await offload(self.executor, work, goal_handle)
+            outcome, result = await offload(self.executor, guarded, goal_handle)
             if outcome == "succeeded":
                 goal_handle.succeed()
             elif outcome == "canceled" and goal_handle.is_cancel_requested:

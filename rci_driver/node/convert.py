@@ -6,13 +6,14 @@ Joint arrays arrive n long (wire.RobotState unpacks the 7-wide slots); poses are
 from __future__ import annotations
 
 import array
+import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose
 
 from rci_driver import wire
-from rci_driver.model import pose_to_xyz_quat
 
 
 def doubles(a) -> array.array:
@@ -25,11 +26,32 @@ def stamp(t: float) -> Time:
     return Time(sec=sec, nanosec=int((t - sec) * 1e9))
 
 
-def fill_pose(pose: Pose, T: np.ndarray) -> Pose:
-    xyz, q = pose_to_xyz_quat(T)
+def quaternion(T) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation block of a 4x4 (or 16 row-major values); Shepperd's method
+    in plain floats (pinocchio's binding costs ~10x more per call at 1 kHz)."""
+    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), _ = np.reshape(T, (4, 4)).tolist()
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        x, y, z, w = (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s, 0.25 * s
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
+        x, y, z, w = 0.25 * s, (r01 + r10) / s, (r02 + r20) / s, (r21 - r12) / s
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
+        x, y, z, w = (r01 + r10) / s, 0.25 * s, (r12 + r21) / s, (r02 - r20) / s
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
+        x, y, z, w = (r02 + r20) / s, (r12 + r21) / s, 0.25 * s, (r10 - r01) / s
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return x / n, y / n, z / n, w / n
+
+
+def fill_pose(pose: Pose, T) -> Pose:
+    T = np.reshape(T, (4, 4))
     p, o = pose.position, pose.orientation
-    p.x, p.y, p.z = float(xyz[0]), float(xyz[1]), float(xyz[2])
-    o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    p.x, p.y, p.z = float(T[0, 3]), float(T[1, 3]), float(T[2, 3])
+    o.x, o.y, o.z, o.w = quaternion(T)
     return pose
 
 
@@ -47,33 +69,67 @@ def fill_joint_state(msg, state: wire.RobotState) -> None:
 
 _RS_JOINT = ("q", "q_c", "dq_m", "dq_c", "ddq_c", "tau_m", "tau_m_filtered", "tau_c", "tau_vel_c",
              "theta_m", "theta_vel_m", "motor_tau", "motor_tau_filtered")
+_RS_FIXED = (("tool_to_base_pos_m", "toolTobase_pos_m"), ("tool_to_base_pos_c", "toolTobase_pos_c"),
+             ("tool_to_base_vel_c", "toolTobase_vel_c"), ("tool_to_base_acc_c", "toolTobase_acc_c"),
+             ("tau_ext_in_base", "tau_ext_in_base"), ("tau_ext_in_stiff", "tau_ext_in_stiff"))
+_FIELD_AT = {name: wire.STATE_DTYPE.fields[name][1] for name in wire.STATE_DTYPE.names}
+_NO_ERRORS = [False] * wire.N_ERRORS
+_NO_ERROR_BYTES = bytes(wire.N_ERRORS)
+_FIXED_AT = tuple((ros, _FIELD_AT[f], wire.STATE_DTYPE[f].shape[0]) for ros, f in _RS_FIXED)
+_U64, _F64, _PSI = struct.Struct(">Q"), struct.Struct("<d"), struct.Struct("<4d")
+_PSI_AT, _ERR_AT = _FIELD_AT["psi_m"], _FIELD_AT["errors"]
+_RATE_AT = _FIELD_AT["control_command_success_rate"]
+assert [_FIELD_AT[f] - _PSI_AT for f in ("psi_c", "psi_vel_c", "psi_acc_c")] == [8, 16, 24]
 
 
-def fill_robot_state(msg, state: wire.RobotState, model: str, motor_power: bool,
-                     safety_stop: int, connected: bool) -> None:
-    rec = state.record
-    msg.model = model
-    msg.message_id = int(rec["message_id"])
-    for name in _RS_JOINT:
-        setattr(msg, name, doubles(getattr(state, name)))
-    msg.tool_to_base_pos_m = rec["toolTobase_pos_m"].astype(np.float64)
-    msg.tool_to_base_pos_c = rec["toolTobase_pos_c"].astype(np.float64)
-    fill_pose(msg.tcp_pose, rec["toolTobase_pos_m"].reshape(4, 4))
-    msg.tool_to_base_vel_c = rec["toolTobase_vel_c"].astype(np.float64)
-    msg.tool_to_base_acc_c = rec["toolTobase_acc_c"].astype(np.float64)
-    msg.psi_m = float(rec["psi_m"])
-    msg.psi_c = float(rec["psi_c"])
-    msg.psi_vel_c = float(rec["psi_vel_c"])
-    msg.psi_acc_c = float(rec["psi_acc_c"])
-    msg.tau_ext_in_base = rec["tau_ext_in_base"].astype(np.float64)
-    msg.tau_ext_in_stiff = rec["tau_ext_in_stiff"].astype(np.float64)
-    errors = rec["errors"]
-    msg.errors = [bool(e) for e in errors]
-    msg.error_names = wire.error_names(errors) if errors.any() else []
-    msg.control_command_success_rate = float(rec["control_command_success_rate"])
-    msg.motion_generator_mode = int(rec["motion_generator_mode"])
-    msg.controller_mode = int(rec["controller_mode"])
-    msg.robot_mode = int(rec["robot_mode"])
-    msg.motor_power = bool(motor_power)
-    msg.safety_stop = int(safety_stop)
-    msg.connected = bool(connected)
+class RobotStateFiller:
+    """Fills one reused rci_msgs/RobotState from a state record (about 4x cheaper than going
+    through wire.RobotState and numpy per field: joint arrays are cut from the record's bytes)."""
+
+    def __init__(self, packing: wire.JointPacking, model: str) -> None:
+        self.packing = packing
+        self.model = model
+        n = packing.n
+        self._contiguous = bool(np.array_equal(packing.slots, np.arange(n)))
+        self._joint = [(name, _FIELD_AT[name], _FIELD_AT[name] + 8 * n) for name in _RS_JOINT]
+        # The generated class keeps each field in a slot "_<name>" behind a checking property.
+        # Writing the slots of these already-typed arrays skips the checks (the hot path); if a
+        # future generator changes that layout, the public names are used instead.
+        from rci_msgs.msg import RobotState as Msg
+
+        slots = set(getattr(Msg, "__slots__", ()))
+        def slot(name):
+            return f"_{name}" if f"_{name}" in slots else name
+        self._joint_slots = [(slot(name), a, b) for name, a, b in self._joint]
+        self._fixed_slots = [(slot(ros), at, count) for ros, at, count in _FIXED_AT]
+
+    def fill(self, msg, rec: np.ndarray, motor_power: bool, safety_stop: int,
+             connected: bool) -> None:
+        raw = rec.tobytes()
+        if self._contiguous:
+            for slot, a, b in self._joint_slots:
+                setattr(msg, slot, array.array("d", raw[a:b]))
+        else:
+            state = wire.RobotState(rec, self.packing)
+            for name, _, _ in self._joint:
+                setattr(msg, name, doubles(getattr(state, name)))
+        msg.model = self.model
+        msg.message_id = _U64.unpack_from(raw, _FIELD_AT["message_id"])[0]
+        for slot, at, count in self._fixed_slots:
+            setattr(msg, slot, np.frombuffer(raw, np.float64, count, at))
+        fill_pose(msg.tcp_pose, msg.tool_to_base_pos_m)
+        msg.psi_m, msg.psi_c, msg.psi_vel_c, msg.psi_acc_c = _PSI.unpack_from(raw, _PSI_AT)
+        errors = raw[_ERR_AT:_ERR_AT + wire.N_ERRORS]
+        if errors != _NO_ERROR_BYTES:
+            msg.errors = [bool(e) for e in errors]
+            msg.error_names = wire.error_names(errors)
+        else:
+            msg.errors = _NO_ERRORS
+            msg.error_names = []
+        (msg.control_command_success_rate,) = _F64.unpack_from(raw, _RATE_AT)
+        msg.motion_generator_mode = raw[_FIELD_AT["motion_generator_mode"]]
+        msg.controller_mode = raw[_FIELD_AT["controller_mode"]]
+        msg.robot_mode = raw[_FIELD_AT["robot_mode"]]
+        msg.motor_power = bool(motor_power)
+        msg.safety_stop = int(safety_stop)
+        msg.connected = bool(connected)

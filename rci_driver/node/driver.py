@@ -82,7 +82,8 @@ class Driver:
         cpu = c["realtime.cpu"]
         self.rtp = RealtimeProcess(c["robot_model"], c["robot_address"], c["robot_port"],
                                    c["local_address"], c["local_port"], c["realtime.priority"],
-                                   None if cpu < 0 else cpu, LOG_CAPACITY, loop)
+                                   None if cpu < 0 else cpu, LOG_CAPACITY, loop,
+                                   preload=tuple(p.factory for p in self.plugins.values()))
         self.realtime = self.rtp.start()
         rt = self.realtime
         sched = f"SCHED_FIFO {rt['priority']}" if rt["fifo"] else "normal"

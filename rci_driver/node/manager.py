@@ -119,12 +119,10 @@ class ControllerManager:
             with self._cond:
                 if kind == "failed":
                     self.status, self.message = FAILED, ev[2]
-                    target = (self.restore_after_move if self.move_active
-                              else (self.current, self.params))
-                    if self.recovery is None:
+                    if ev[3]:  # the robot's error bits stopped it: error_recovery restores it
+                        target = (self.restore_after_move if self.move_active
+                                  else (self.current, self.params))
                         self.recovery = Recovery(True, *(target or (None, None)))
-                    elif self.recovery.controller is None and target:
-                        self.recovery.controller, self.recovery.params = target
                 else:
                     self.status = STOPPED
                     self.message = ("stopped on request (brought to rest)" if self._stopping
@@ -212,7 +210,7 @@ class ControllerManager:
             if ev is not None:
                 return ev
             st = reader.read()
-            if st is not None and st["moving"] and st["controller"].decode() == cls.name:
+            if st is not None and st["moving"] and st["controller"].item().decode() == cls.name:
                 return None
         return ("failed", cls.name, f"the loop did not start {cls.name} within "
                 f"{START_TIMEOUT:g} s", [])
@@ -221,6 +219,7 @@ class ControllerManager:
         with self._cond:
             self.current, self.params = name, dict(params)
             self.status, self.message = RUNNING, ""
+            self.recovery = None  # a new start: an older error's record no longer applies
         self.on_change()
 
     def _stop(self) -> str:

@@ -56,6 +56,9 @@ class StatePublisher:
         self._js = JointState()
         self._js.name = list(joint_names)
         self._js.header.frame_id = frames["base"]
+        self._rs = RobotStateMsg()
+        self._rs.header.frame_id = frames["base"]
+        self._rs_filler = convert.RobotStateFiller(rtp.packing, model)
         self._last_id = {k: -(10**9) for k in ("joint_states", "robot_state", "wrench", "tcp_pose")}
         self._robot_mode: int | None = None
         self._errors_seen = False
@@ -142,7 +145,9 @@ class StatePublisher:
             last = self._last_id[topic]
             if mid - last < k and mid >= last:
                 continue
-            self._last_id[topic] = mid
+            # Keep the k-grid when a read came late (else every late read lowers the rate).
+            late = mid - last - k
+            self._last_id[topic] = mid - late if 0 < late < k else mid
             stamp = stamp or convert.stamp(float(st["t_state"]))
             getattr(self, "_" + topic)(state, st, stamp)
             self.published[topic] += 1
@@ -154,12 +159,10 @@ class StatePublisher:
         self.pub["joint_states"].publish(msg)
 
     def _robot_state(self, state, st, stamp) -> None:
-        msg = RobotStateMsg()
+        msg = self._rs  # reused: publish() serialises before it returns
         msg.header.stamp = stamp
-        msg.header.frame_id = self.frames["base"]
         power, stop = self.tcp_status()
-        convert.fill_robot_state(msg, state, self.model, bool(power), int(stop or 0),
-                                 bool(st["connected"]))
+        self._rs_filler.fill(msg, st["state"], bool(power), int(stop or 0), bool(st["connected"]))
         self.pub["robot_state"].publish(msg)
 
     def _wrench(self, state, st, stamp) -> None:

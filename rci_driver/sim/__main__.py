@@ -77,6 +77,9 @@ def parser() -> argparse.ArgumentParser:
                    help="busy-wait this many microseconds before each deadline (default 0)")
     p.add_argument("--allow-non-loopback", action="store_true",
                    help="allow a non-loopback --address / --client (never needed for tests)")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="exit when this process stops being the parent (SimProcess sets it, so a "
+                        "test that dies leaves no simulator behind)")
     return p
 
 
@@ -89,7 +92,7 @@ def options_from_args(argv: list[str] | None = None) -> SimOptions:
         start_tolerance=a.start_tolerance, strict_start=a.strict_start,
         arm_timeout=a.arm_timeout, reboot_seconds=a.reboot_seconds,
         reboot_resets_id=a.reboot_resets_id, spin_us=a.spin_us,
-        allow_non_loopback=a.allow_non_loopback)
+        allow_non_loopback=a.allow_non_loopback, parent_pid=a.parent_pid)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -313,7 +313,9 @@ class CommandChecks:
 
     # -- measured motion -------------------------------------------------------------------------
 
-    def measured(self, q: np.ndarray, dq: np.ndarray, v_tcp: np.ndarray) -> Violation | None:
+    def measured(self, q: np.ndarray, dq: np.ndarray,
+                 v_tcp: np.ndarray | None) -> Violation | None:
+        """Measured joint position and velocity; TCP velocity too when `v_tcp` is given."""
         if not ((q >= self.q_lo).all() and (q <= self.q_hi).all()):
             i = int(np.flatnonzero(~((q >= self.q_lo) & (q <= self.q_hi)))[0])
             return Violation(ErrorBit.ACTUAL_JOINT_POSITION,
@@ -324,6 +326,8 @@ class CommandChecks:
             return Violation(ErrorBit.ACTUAL_JOINT_VELOCITY,
                              f"measured joint {i + 1} velocity {dq[i]:.6g} rad/s exceeds "
                              f"{self.dq_max[i]:.6g} rad/s")
+        if v_tcp is None:
+            return None
         lin = math.sqrt(float(v_tcp[:3] @ v_tcp[:3]))
         ang = math.sqrt(float(v_tcp[3:] @ v_tcp[3:]))
         if not (lin <= self.dp_max[0] and ang <= self.dp_max[1]):

@@ -65,6 +65,7 @@ class SimOptions:
     reboot_seconds: float = 3.0  # stream pause of RebootRobot
     reboot_resets_id: bool = False  # message_id restarts at 0 after RebootRobot
     allow_non_loopback: bool = False
+    parent_pid: int | None = None  # exit when this process is no longer our parent
 
     def __post_init__(self) -> None:
         if self.udp_port is None:

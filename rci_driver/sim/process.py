@@ -123,7 +123,7 @@ class SimProcess:
         args = [sys.executable, "-m", "rci_driver.sim", "--model", self.model,
                 "--address", address, "--port", str(port), "--control-port", str(port + 1),
                 "--client", f"{client[0]}:{client[1]}",
-                "--loss-threshold", str(self.loss_threshold)]
+                "--loss-threshold", str(self.loss_threshold), "--parent-pid", str(os.getpid())]
         if self.rt_priority is not None:
             args += ["--rt-priority", str(self.rt_priority)]
         args += list(self.extra_args)

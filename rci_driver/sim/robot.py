@@ -87,9 +87,7 @@ class SimRobot:
         self.n = n
         self.packing = wire.JointPacking(spec.wire_slots)
         self.model = RobotModel(spec)
-        q0 = default_initial_q(spec) if options.initial_q is None else np.asarray(
-            options.initial_q, dtype=float)
-        validate.joints("initial_q", q0, spec, spec.q_min, spec.q_max, "rad")
+        q0 = self._initial_q()
         self.physics = Physics(spec, self.model, options, q0)
         self.checks = CommandChecks(spec, options.cycle_time, options.limit_margin,
                                     options.start_tolerance, options.strict_start)
@@ -134,7 +132,6 @@ class SimRobot:
         self.T_c = np.eye(4)
         self.vel_c = np.zeros(6)
         self.acc_c = np.zeros(6)
-        self.psi_c = 0.0
         self.psi_cmd: float | None = None
         self._psi_prev = 0.0
         self._psi_vel = 0.0
@@ -154,6 +151,13 @@ class SimRobot:
         if options.motors_on:
             self.set_motor_power(True)
         self._fill_state()
+
+    def _initial_q(self) -> np.ndarray:
+        if self.options.initial_q is None:
+            return default_initial_q(self.spec)
+        spec = self.spec
+        return validate.joints("initial_q", self.options.initial_q, spec, spec.q_min, spec.q_max,
+                               "rad")
 
     # -- settings (a reboot restores these) ----------------------------------------------------
 
@@ -233,7 +237,10 @@ class SimRobot:
         self._has_candidate = False
         ph = self.physics
         if self.moving or self.dragging:
-            v = self.checks.measured(ph.q, ph.dq, ph.v_tcp)
+            # The manual bounds TCP velocity for Cartesian-space motion only (section 4): joint
+            # modes are held to joint limits, so a fast joint move is not a TCP violation.
+            cartesian = self.ctrl in (C.CARTESIAN_POSITION, C.CARTESIAN_IMPEDANCE)
+            v = self.checks.measured(ph.q, ph.dq, ph.v_tcp if cartesian else None)
             if v is None and self.checks.box.active:
                 v = self.checks.box_position(ph.T[:3, 3], ErrorBit.ACTUAL_CARTESIAN_POSITION,
                                              "measured")
@@ -470,9 +477,7 @@ class SimRobot:
         self.physics.set_external_wrench(np.zeros(6))
         self.physics.f_est[:] = 0.0
         self._reset_settings()
-        q0 = default_initial_q(self.spec) if self.options.initial_q is None else np.asarray(
-            self.options.initial_q, dtype=float)
-        self.set_joint_positions(q0)
+        self.set_joint_positions(self._initial_q())
         for k in self.counters:
             self.counters[k] = 0
         if motors_on:

@@ -18,6 +18,7 @@ import ctypes
 import gc
 import json
 import math
+import os
 import select
 import signal
 import socket
@@ -37,6 +38,7 @@ _HIST_US = 5000  # timing histograms: 1 us bins up to 5 ms (+ overflow bin)
 _GC_EVERY = 1000  # cycles between young-generation collections (done only with slack left)
 _GC_SLACK = 0.0004  # s of the cycle that must remain to collect
 _MAX_CONTROL_LINE = 1 << 20
+_PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) still lives
 _POLL_IN = select.POLLIN | select.POLLPRI | select.POLLERR | select.POLLHUP
 
 
@@ -114,7 +116,8 @@ class SimServer:
         try:
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._udp.bind((o.address, o.udp_port))
-            self._udp.setblocking(False)  # drained every cycle, not polled
+            self._udp.setblocking(False)
+            self._poll.register(self._udp.fileno(), _POLL_IN)  # polled, drained before TCP
             self._open_listener()
             cl = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             cl.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -163,6 +166,10 @@ class SimServer:
         self._unregister_close(self._control_listener)
         self._control_listener = None
         if self._udp is not None:
+            try:
+                self._poll.unregister(self._udp.fileno())
+            except KeyError:  # open() failed before registering it
+                pass
             self._udp.close()
             self._udp = None
 
@@ -330,8 +337,9 @@ class SimServer:
                 n, addr = udp.recvfrom_into(buf)
             except BlockingIOError:
                 break
-            except OSError:
-                continue
+            except OSError:  # e.g. a queued ICMP error; never loop on it at real-time priority
+                robot.counters["malformed_udp"] += 1
+                break
             if not any_source and addr[0] != host:
                 robot.counters["rejected_sources"] += 1
                 continue
@@ -388,6 +396,7 @@ class SimServer:
         robot, timing = self.robot, self.timing
         compute, latency = timing["compute"], timing["wake_latency"]
         handlers, poll = self._handlers, self._poll
+        udp_fd, command_faults = self._udp.fileno(), self.faults.command
         deadline = time.monotonic() + period
         try:
             while self.running:
@@ -395,8 +404,10 @@ class SimServer:
                 wake = time.monotonic()
                 self._send_state(wake)
                 robot.mark_sent()
-                self._drain_udp(wake)
-                for fd, ev in poll.poll(0):
+                events = poll.poll(0)
+                if command_faults.active or any(fd == udp_fd for fd, _ in events):
+                    self._drain_udp(wake)
+                for fd, ev in events:
                     h = handlers.get(fd)
                     if h is not None:
                         h(ev)
@@ -410,6 +421,10 @@ class SimServer:
                 if end > deadline + period:  # more than a cycle behind: skip, don't burst
                     robot.counters["overruns"] += 1
                     deadline += math.ceil((end - deadline) / period) * period
+                if robot.cycle % _PARENT_EVERY == 0 and o.parent_pid is not None:
+                    if os.getppid() != o.parent_pid:
+                        print("rci_driver.sim: parent process gone; exiting", file=sys.stderr)
+                        break
                 if robot.cycle % _GC_EVERY == 0 and deadline - end > _GC_SLACK:
                     t = time.monotonic()
                     gc.collect(1)
