@@ -1,0 +1,248 @@
+"""The ROS 2 node against the simulator, beside the client alone: what ROS costs the 1 kHz loop.
+
+1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
+2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz, MoveJoints
+   goals back and forth for N s, this process subscribing to both topics.
+Printed side by side: loop response time (client: every cycle; node: per 1000-cycle window
+from link_statistics), the simulated controller's success rate, missed cycles and longest miss
+run, then the node's achieved topic rates, topic latency (header stamp -> receipt here) and CPU
+use of the node process and of its real-time child (from /proc/<pid>/stat), idle and moving.
+With --hog a busy process competes for the CPUs during both runs.
+
+    .venv/bin/python bench/bench_node.py --seconds 60 [--hog] [--priority 80]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "test"))
+
+from bench_loop import hog, percentiles_us  # noqa: E402
+from helpers import ros_env  # noqa: E402
+
+os.environ.update(ros_env())
+
+from rci_driver import control  # noqa: E402
+from rci_driver.robot import Robot  # noqa: E402
+from rci_driver.sim import SimProcess  # noqa: E402
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(entry))
+            except OSError:
+                pass
+    return out
+
+
+def realtime_child(pid: int) -> int | None:
+    for c in children(pid):
+        with open(f"/proc/{c}/cmdline", "rb") as f:
+            cmd = f.read()
+        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            return c
+    return None
+
+
+def sim_counters(sim: SimProcess) -> dict:
+    s = sim.control.status()
+    c = s["counters"]
+    executed, missed = c["commands_executed"], c["missed_cycles"]
+    return {"success": executed / max(1, executed + missed), "missed": missed,
+            "longest": c["longest_miss_run"], "executed": executed,
+            "reflexes": c["reflexes"], "errors": s["errors"]}
+
+
+def goals(q0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a, b = q0.copy(), q0.copy()
+    a[0] += 0.3
+    a[3] -= 0.2
+    b[0] -= 0.3
+    b[3] += 0.1
+    return a, b
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def run_client(model: str, seconds: float, priority: int) -> dict:
+    with SimProcess(model, loss_threshold=1000) as sim:
+        robot = Robot(sim.address, sim.port, sim.client_address, sim.client_port, model=model)
+        try:
+            robot.set_motor_power(True)
+            qa, qb = goals(robot.read_state().q.copy())
+            sim.control.reset_counters()
+            responses, moves = [], 0
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                control.move_j(robot, qa if moves % 2 == 0 else qb, 0.3, priority=priority)
+                s = robot.last_loop.stats
+                responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
+                moves += 1
+            return {"responses": np.concatenate(responses), "moves": moves,
+                    "sim": sim_counters(sim)}
+        finally:
+            robot.close()
+
+
+def run_node(model: str, seconds: float, priority: int) -> dict:
+    import rclpy  # noqa: F401 - after the environment is set
+    from node_harness import NodeUnderTest
+    from rclpy.action import ActionClient
+    from sensor_msgs.msg import JointState
+
+    from rci_msgs.action import MoveJoints
+    from rci_msgs.msg import LinkStatistics
+    from rci_msgs.msg import RobotState as RobotStateMsg
+
+    rig = NodeUnderTest(model, plugins=False, loss_threshold=1000, params={
+        "realtime.priority": priority, "joint_states_rate": 1000.0, "robot_state_rate": 1000.0,
+        "wrench_rate": 0.0, "tcp_pose_rate": 0.0, "diagnostics_rate": 2.0})
+    rig.start()
+    try:
+        pid = rig.proc.pid
+        child = realtime_child(pid)
+        js = rig.record(JointState, "joint_states")
+        rs = rig.record(RobotStateMsg, "robot_state")
+        ls = rig.record(LinkStatistics, "link_statistics")
+        js.wait(timeout=10.0)
+        rs.wait(timeout=10.0)
+        rig.sim.control.reset(motors_on=True)
+        # idle: states published at 1 kHz, no motion
+        time.sleep(1.0)
+        c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
+        js.clear()
+        rs.clear()
+        time.sleep(min(5.0, seconds / 4))
+        idle_t = time.monotonic() - t0
+        idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
+                "child_cpu": ((cpu_seconds(child) - k0) / idle_t) if child else float("nan"),
+                "js_rate": len(js.messages) / idle_t, "rs_rate": len(rs.messages) / idle_t}
+        # moving: MoveJoints back and forth
+        q0 = np.array(rig.sim.control.status()["q"])
+        qa, qb = goals(q0)
+        client = ActionClient(rig.client, MoveJoints, f"{rig.node_name}/move_joints")
+        assert client.wait_for_server(10.0)
+        rig.sim.control.reset_counters()
+        js.clear()
+        rs.clear()
+        ls.clear()
+        c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
+        moves, failures = 0, []
+        while time.monotonic() - t0 < seconds:
+            goal = MoveJoints.Goal(positions=(qa if moves % 2 == 0 else qb).tolist(),
+                                   speed_factor=0.3)
+            fut = client.send_goal_async(goal)
+            while not fut.done():
+                time.sleep(0.002)
+            res = fut.result().get_result_async()
+            while not res.done():
+                time.sleep(0.005)
+            if not res.result().result.success:
+                failures.append(res.result().result.message)
+                rig.sim.control.reset(motors_on=True)
+            moves += 1
+        move_t = time.monotonic() - t0
+        moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
+                  "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
+                  "js_rate": len(js.messages) / move_t, "rs_rate": len(rs.messages) / move_t}
+        lat = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+                        for m, t in zip(list(js.messages), list(js.times))])
+        lat_rs = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+                           for m, t in zip(list(rs.messages), list(rs.times))])
+        stats = list(ls.messages)
+        client.destroy()
+        return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
+                "latency_js": lat, "latency_rs": lat_rs, "link": stats,
+                "sim": sim_counters(rig.sim)}
+    finally:
+        rig.stop()
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _lat(x: np.ndarray) -> str:
+    if len(x) == 0:
+        return "no samples"
+    p = np.percentile(x, [50, 99, 99.9]) * 1e3
+    return f"p50 {p[0]:6.2f}  p99 {p[1]:6.2f}  p99.9 {p[2]:7.2f}  max {x.max() * 1e3:7.2f} ms"
+
+
+def report(client: dict, node: dict, seconds: float) -> None:
+    print(f"\n=== loop ({seconds:g} s of MoveJoints / move_j back and forth, speed 0.3) ===")
+    r = client["responses"]
+    print(f"client alone   response {percentiles_us(r)}   ({len(r)} cycles, "
+          f"{client['moves']} moves)")
+    link = [m for m in node["link"] if m.cycles > 0]
+    if link:
+        p50 = np.median([m.response_time_p50 for m in link]) * 1e6
+        p99 = [m.response_time_p99 * 1e6 for m in link]
+        p999 = [m.response_time_p999 * 1e6 for m in link]
+        mx = max(m.response_time_max for m in link) * 1e6
+        print(f"node           response p50 {p50:7.1f}  p99 {np.median(p99):7.1f} (worst window "
+              f"{max(p99):.1f})  p99.9 {np.median(p999):7.1f} (worst {max(p999):.1f})  max "
+              f"{mx:8.1f} µs   (per 1000-cycle window, {len(link)} windows, {node['moves']} "
+              "moves)")
+        last = link[-1]
+        print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
+              f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
+              f"{last.realtime_scheduling}")
+    for name, d in (("client alone", client["sim"]), ("node", node["sim"])):
+        print(f"sim, {name:<13} success {d['success']:.5f}  missed cycles {d['missed']}  "
+              f"longest miss run {d['longest']}  executed {d['executed']}  reflexes "
+              f"{d['reflexes']} {d['errors'] or ''}")
+    if node["failures"]:
+        print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
+    print("\n=== topics (this process subscribing, Python executor) ===")
+    for phase in ("idle", "moving"):
+        d = node[phase]
+        print(f"{phase:<7} joint_states {d['js_rate']:7.1f}/s  robot_state {d['rs_rate']:7.1f}/s "
+              f"(1000 asked)   CPU: node {d['node_cpu'] * 100:5.1f} %  real-time child "
+              f"{d['child_cpu'] * 100:5.1f} % of one core")
+    print(f"latency joint_states  {_lat(node['latency_js'])}")
+    print(f"latency robot_state   {_lat(node['latency_rs'])}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--model", default="xMatePro7")
+    ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO of the loop (0: none)")
+    ap.add_argument("--hog", action="store_true", help="a busy process competes for the CPUs")
+    args = ap.parse_args()
+    h = hog() if args.hog else None
+    try:
+        client = run_client(args.model, args.seconds, args.priority)
+        node = run_node(args.model, args.seconds, args.priority)
+    finally:
+        if h is not None:
+            h.kill()
+            h.wait()
+    print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, load average "
+          f"{os.getloadavg()[0]:.2f}")
+    report(client, node, args.seconds)
+
+
+if __name__ == "__main__":
+    main()
