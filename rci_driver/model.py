@@ -87,7 +87,8 @@ def pose_problem(T, tol: float = 1e-5) -> str | None:
         return f"pose rotation column norms are {norms.tolist()}, must be 1 within {tol:g}"
     off = R.T @ R - np.eye(3)
     if np.max(np.abs(off)) > tol:
-        return f"pose rotation columns are not orthogonal (max |R^T R - I| = {np.max(np.abs(off)):.3g})"
+        return ("pose rotation columns are not orthogonal "
+                f"(max |R^T R - I| = {np.max(np.abs(off)):.3g})")
     if np.linalg.det(R) < 0.0:
         return "pose rotation is a reflection (det < 0)"
     return None
@@ -207,7 +208,8 @@ class RobotModel:
         if com.shape != (3,) or not np.all(np.isfinite(com)):
             raise ValueError(f"load com must be 3 finite values (m), got {com.tolist()}")
         if inertia.size != 9 or not np.all(np.isfinite(inertia)):
-            raise ValueError(f"load inertia must be 3x3 or 9 finite values, got shape {inertia.shape}")
+            raise ValueError(
+                f"load inertia must be 3x3 or 9 finite values, got shape {inertia.shape}")
         inertia = inertia.reshape(3, 3)
         if np.max(np.abs(inertia - inertia.T)) > 1e-9:
             raise ValueError(f"load inertia must be symmetric, got {inertia.tolist()}")
@@ -225,7 +227,8 @@ class RobotModel:
     def _q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
         if q.shape != (self.n,):
-            raise ValueError(f"q must have {self.n} values for {self.spec.model}, got shape {q.shape}")
+            raise ValueError(
+                f"q must have {self.n} values for {self.spec.model}, got shape {q.shape}")
         return q
 
     def fk(self, q) -> np.ndarray:

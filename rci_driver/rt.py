@@ -40,7 +40,7 @@ def _kernel() -> tuple[bool, str]:
     except OSError:
         rt = False
     version = platform.version()
-    preempt = "PREEMPT_RT" if "PREEMPT_RT" in version else "PREEMPT" if "PREEMPT" in version else "none"
+    preempt = next((p for p in ("PREEMPT_RT", "PREEMPT") if p in version), "none")
     return rt, preempt
 
 

@@ -10,7 +10,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +93,7 @@ def _arr(values) -> np.ndarray:
     return a
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_spec(model: str) -> RobotSpec:
     if model not in MODELS:
         raise ValueError(f"robot model {model!r} is not one of {', '.join(MODELS)}")

@@ -285,7 +285,8 @@ def decode_state(data: bytes | bytearray | memoryview, out: np.ndarray | None = 
     _check_size(data, STATE_SIZE, "RobotState")
     for name, at, count in _MODES_AT:
         if data[at] >= count:
-            raise WireError(f"RobotState: {name} = {data[at]} is not a defined value (0..{count - 1})")
+            raise WireError(
+                f"RobotState: {name} = {data[at]} is not a defined value (0..{count - 1})")
     if max(data[_ERRORS_AT : _ERRORS_AT + N_ERRORS]) > 1:
         raise WireError("RobotState: errors holds a byte that is neither 0 nor 1")
     if out is None:
@@ -294,8 +295,9 @@ def decode_state(data: bytes | bytearray | memoryview, out: np.ndarray | None = 
     return out
 
 
-def decode_command(data: bytes | bytearray | memoryview, out: np.ndarray | None = None) -> np.ndarray:
-    """Bytes -> a RobotCommand record, into `out` if given. Raises WireError on a bad size or flag."""
+def decode_command(data: bytes | bytearray | memoryview,
+                   out: np.ndarray | None = None) -> np.ndarray:
+    """Bytes -> a RobotCommand record, into `out` if given. WireError on a bad size or flag."""
     _check_size(data, COMMAND_SIZE, "RobotCommand")
     for name, at in _COMMAND_FLAGS_AT:
         if data[at] > 1:
@@ -531,7 +533,8 @@ COMMANDS: dict[Command, CommandSpec] = {
         CommandSpec(Command.SET_FC_COOR, Layout((_f("frame", 16), _b("type")))),
         CommandSpec(Command.ENABLE_VIRTUAL_GUIDE, Layout((_b("enable"), _f("stiffness", 6)))),
         CommandSpec(Command.SET_DO, Layout((_b("signal"), _b("state")))),
-        CommandSpec(Command.GET_DI_STATE, Layout((_b("signal"),)), Layout((_b("status"), _b("level")))),
+        CommandSpec(Command.GET_DI_STATE, Layout((_b("signal"),)),
+                    Layout((_b("status"), _b("level")))),
         CommandSpec(Command.START_DRAG, Layout((_b("space"), _b("type")))),
         CommandSpec(Command.STOP_DRAG, _EMPTY),
         CommandSpec(Command.GET_SAFETY_STOP_STATE, _EMPTY),
@@ -608,7 +611,8 @@ def encode_reply(command: Command, command_id: int, **fields) -> bytes:
 def _decode(data, reply: bool) -> Frame:
     what = "reply" if reply else "request"
     if len(data) < HEADER_SIZE:
-        raise WireError(f"TCP {what}: {len(data)} bytes is shorter than the {HEADER_SIZE}-byte header")
+        raise WireError(
+            f"TCP {what}: {len(data)} bytes is shorter than the {HEADER_SIZE}-byte header")
     length, command_id, cmd = HEADER.unpack_from(data)
     command = _command_of(cmd)
     spec = COMMANDS[command]
@@ -648,7 +652,8 @@ class FrameReader:
                 bad = bytes(self._buf[:HEADER_SIZE])
                 self._buf.clear()
                 raise WireError(
-                    f"TCP frame length {length} outside {HEADER_SIZE}..{MAX_FRAME} (starts {bad.hex()})"
+                    f"TCP frame length {length} outside {HEADER_SIZE}..{MAX_FRAME} "
+                    f"(starts {bad.hex()})"
                 )
             if len(self._buf) < length:
                 break

@@ -92,7 +92,7 @@ def test_big_step_is_shaped(sim, robot):
 
 
 def test_unshaped_step_trips_the_simulator(sim, robot):
-    """The same step sent raw is what the robot would refuse: proves the test above means something."""
+    """The same step sent raw is what the robot would refuse (so the test above means something)."""
     udp = robot.udp
     state = wire.new_state()
     robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)

@@ -67,10 +67,12 @@ def tx(a):
 
 
 def dh_chain(spec, q):
-    """DH frames 0..n: frames[i] = T_1 ... T_i, T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)."""
+    """DH frames 0..n: frames[i] = T_1 ... T_i,
+    T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)."""
     frames = [np.eye(4)]
     for i in range(spec.n):
-        Ti = rz(spec.dh_theta[i] + q[i]) @ tz(spec.dh_d[i]) @ tx(spec.dh_a[i]) @ rx(spec.dh_alpha[i])
+        Ti = (rz(spec.dh_theta[i] + q[i]) @ tz(spec.dh_d[i]) @ tx(spec.dh_a[i])
+              @ rx(spec.dh_alpha[i]))
         frames.append(frames[-1] @ Ti)
     return frames
 
@@ -257,7 +259,8 @@ def test_ik_with_elbow_angle(model):
 def test_ik_unreachable_says_why(robot):
     T = np.eye(4)
     T[:3, 3] = [3.0, 0.0, 0.5]
-    with pytest.raises(IKError, match=r"unreachable.*reaches [0-9.]+ m; residual: position at least [0-9.e+-]+ m"):
+    pattern = r"unreachable.*reaches [0-9.]+ m; residual: position at least [0-9.e+-]+ m"
+    with pytest.raises(IKError, match=pattern):
         robot.ik(T, np.zeros(robot.n), max_iter=20)
 
 
@@ -379,8 +382,8 @@ def test_gravity_is_gradient_of_potential(robot):
     h = 1e-6
     for _ in range(5):
         q = random_q(robot.spec, rng)
-        fd = np.array([(potential(robot.spec, q + h * e) - potential(robot.spec, q - h * e)) / (2 * h)
-                       for e in np.eye(robot.n)])
+        fd = np.array([(potential(robot.spec, q + h * e) - potential(robot.spec, q - h * e))
+                       / (2 * h) for e in np.eye(robot.n)])
         np.testing.assert_allclose(robot.gravity(q), fd, atol=1e-6)
         tot, inert, cor, grav = robot.inverse_dynamics(q, np.zeros(robot.n), np.zeros(robot.n))
         np.testing.assert_allclose(grav, fd, atol=1e-6)

@@ -391,8 +391,8 @@ def test_at_connect_settings_are_applied():
         "realtime.priority": 0, "at_connect.collision.apply": True,
         "at_connect.collision.thresholds": [15.0] * 7, "at_connect.tcp.apply": True,
         "at_connect.tcp.position": [0.0, 0.0, 0.2], "at_connect.filters.apply": True,
-        "at_connect.filters.joint_position_hz": 300.0, "joint_prefix": "arm_"},
-        namespace="/second")
+        "at_connect.filters.joint_position_hz": 300.0, "joint_prefix": "arm_",
+        "motor_power_at_start": True, "controller": "joint_position"}, namespace="/second")
     rig.start()
     try:
         s = rig.sim.control.status()["settings"]
@@ -402,5 +402,13 @@ def test_at_connect_settings_are_applied():
         rec = rig.record(JointState, "joint_states")
         m = rec.wait(timeout=10.0)
         assert m.name[0] == "arm_joint1"
+        st = rig.sim.control.status()
+        assert st["motor_on"] and st["moving"]  # the initial controller runs
+        cs = rig.record(M.ControllerState, "controller_state")
+        cs.wait(lambda c: c.name == "joint_position" and c.status == "running", timeout=5.0)
+        r = rig.call(S.SetMotorPower, "set_motor_power", on=False)
+        assert r.success and "stopped joint_position" in r.message, r.message
+        st = rig.sim.control.status()
+        assert not st["motor_on"] and not st["moving"] and not st["errors"]
     finally:
         assert rig.stop() == 0

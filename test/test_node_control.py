@@ -25,7 +25,6 @@ from rci_msgs import msg as M  # noqa: E402
 from rci_msgs import srv as S  # noqa: E402
 from rci_msgs.action import MoveCartesian, MoveJoints  # noqa: E402
 
-
 # The machine running the tests is shared: the loop gets a real-time priority and the simulated
 # controller tolerates longer runs of lost cycles than a real one (20), so that a scheduling
 # hiccup does not fail a test about something else. Timing is measured in bench/bench_node.py.

@@ -13,6 +13,7 @@ import threading
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -23,7 +24,7 @@ from rci_driver.robot import Robot
 from rci_driver.rtprocess import RealtimeProcess
 from rci_driver.shaping import ShapingConfig
 from rci_driver.spec import load_spec
-from rci_msgs.msg import ControllerState, IOState
+from rci_msgs.msg import ControllerState, IOState, LinkStatistics
 
 from . import diagnostics
 from .actions import Actions
@@ -131,8 +132,6 @@ class Driver:
         self.pub_controller = node.create_publisher(ControllerState, "controller_state", 10)
         self.pub_io = node.create_publisher(IOState, "io", 10)
         self.pub_safety = node.create_publisher(String, "safety_stop", latched_qos())
-        from diagnostic_msgs.msg import DiagnosticArray
-
         self.pub_diag = node.create_publisher(DiagnosticArray, "diagnostics", 10)
         self.manager = ControllerManager(self.robot, self.rtp, self.plugins, self.state,
                                          self.publish_controller_state,
@@ -284,8 +283,6 @@ class Driver:
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}")
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))
-        from rci_msgs.msg import LinkStatistics
-
         ls = LinkStatistics()
         ls.header.stamp = now
         p.pub["link_statistics"].publish(diagnostics.link_statistics(ls, inp))

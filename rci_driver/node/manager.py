@@ -25,6 +25,8 @@ from rci_driver.controllers.base import RUN_KEY, ControllerPlugin
 from rci_driver.controllers.registry import PluginInfo
 from rci_driver.errors import ArgumentError, RciError
 
+from .status import StatusReader
+
 RUNNING, STOPPED, FAILED = "running", "stopped", "failed"
 STOP_TIMEOUT = 10.0  # s for the loop to bring the arm to rest
 START_TIMEOUT = 2.0
@@ -72,6 +74,7 @@ class ControllerManager:
         self.recovery: Recovery | None = None
         self.user_stopped = False
         self._closed = False
+        self._reader = StatusReader(rtp)
         self._thread = threading.Thread(target=self._events, name="rci-events", daemon=True)
         self._thread.start()
 
@@ -183,7 +186,7 @@ class ControllerManager:
         cls = self.plugin(name)
         if not cls.realtime:
             cls.on_start(self.robot, params)
-            self._set_running(name, params)
+            self.set_running(name, params)
             return f"started {name} on the robot"
         cls.on_start(self.robot, params)
         self.robot.start_move(cls.controller_mode, cls.motion_mode)
@@ -194,16 +197,13 @@ class ControllerManager:
         ev = self._wait_started(cls, t0)
         if ev is not None:
             raise Refused(f"{name} did not start: {ev[2]}")
-        self._set_running(name, params)
+        self.set_running(name, params)
         return (f"started {name} (StartMove {cls.controller_mode.name}, "
                 f"{cls.motion_mode.name})")
 
     def _wait_started(self, cls, t0: int) -> tuple | None:
         """None once the loop runs `cls`, else the terminal event that ended it."""
-        from rci_driver.node.status import StatusReader  # local: no cycle at import
-
-        reader = getattr(self, "_reader", None) or StatusReader(self.rtp)
-        self._reader = reader
+        reader = self._reader
         deadline = time.monotonic() + START_TIMEOUT
         while time.monotonic() < deadline:
             ev = self.wait_terminal(t0, 0.005)
@@ -215,7 +215,8 @@ class ControllerManager:
         return ("failed", cls.name, f"the loop did not start {cls.name} within "
                 f"{START_TIMEOUT:g} s", [])
 
-    def _set_running(self, name: str, params: dict) -> None:
+    def set_running(self, name: str, params: dict) -> None:
+        """Record `name` as running (also for hand guiding started by the start_drag service)."""
         with self._cond:
             self.current, self.params = name, dict(params)
             self.status, self.message = RUNNING, ""
@@ -262,7 +263,7 @@ class ControllerManager:
         if reply[0] == "refused":
             raise Refused(f"switch to {name} refused by the loop: {reply[1]}")
         self.plugin(prev).on_stop(self.robot, self.params)
-        self._set_running(name, params)
+        self.set_running(name, params)
         return (f"handed over from {prev} to {name} without stopping (same modes "
                 f"{cls.controller_mode.name}/{cls.motion_mode.name}; seeded from the measured "
                 f"state, through the same shaper)")

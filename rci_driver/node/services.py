@@ -64,7 +64,6 @@ class Services:
         self.spec = driver.spec
         node = driver.node
         quick = {
-            "set_motor_power": (SetMotorPower, self.set_motor_power),
             "get_motor_state": (GetMotorState, self.get_motor_state),
             "set_collision_behavior": (SetCollisionBehavior, self.set_collision_behavior),
             "set_cartesian_limit": (SetCartesianLimit, self.set_cartesian_limit),
@@ -86,6 +85,7 @@ class Services:
             "reboot_robot": (Trigger, self.reboot_robot),
         }
         slow = {
+            "set_motor_power": (SetMotorPower, self.set_motor_power),
             "switch_controller": (SwitchController, self.switch_controller),
             "start_drag": (StartDrag, self.start_drag),
             "stop_drag": (Trigger, self.stop_drag),
@@ -116,13 +116,15 @@ class Services:
     # -- power, state ---------------------------------------------------------------------------
     def set_motor_power(self, req, resp):
         def run():
+            m = self.d.manager
+            steps = []
             if req.on:
                 self.idle("set_motor_power")
-            elif self.d.manager.running:
-                self.d.log.warn("set_motor_power off while a controller runs")
+            elif m.running:  # the controller refuses power changes during a motion
+                steps.append(m.stop())
             self.robot.set_motor_power(bool(req.on))
             self.d.motor_power = bool(req.on)
-            return f"motors {'on' if req.on else 'off'}"
+            return "; ".join(steps + [f"motors {'on' if req.on else 'off'}"])
         return respond(resp, run)
 
     def get_motor_state(self, req, resp):
@@ -268,7 +270,7 @@ class Services:
             m = self.d.manager
             with m.lock:
                 self.robot.start_drag(space, kind)
-                m._set_running("hand_guiding", {"space": space.name.lower(),
+                m.set_running("hand_guiding", {"space": space.name.lower(),
                                                 "type": kind.name.lower()})
             return f"hand guiding ({space.name}, {kind.name}); stop_drag ends it"
         return respond(resp, run)
