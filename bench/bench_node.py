@@ -73,6 +73,22 @@ def sim_counters(sim: SimProcess) -> dict:
             "reflexes": c["reflexes"], "errors": s["errors"]}
 
 
+def published(diag) -> tuple[float, dict]:
+    """(time, {topic: messages published so far}) from the node's newest diagnostics."""
+    m = diag.wait(lambda m: any(s.name == "rci_driver: link" for s in m.status), timeout=5.0)
+    m = diag.messages[-1] if diag.messages else m
+    for s in m.status:
+        if s.name == "rci_driver: link":
+            return time.monotonic(), {kv.key[10:]: int(kv.value) for kv in s.values
+                                      if kv.key.startswith("published ")}
+    return time.monotonic(), {}
+
+
+def rate(a: tuple[float, dict], b: tuple[float, dict]) -> dict:
+    dt = b[0] - a[0]
+    return {k: (b[1][k] - a[1].get(k, 0)) / dt for k in b[1]} if dt > 0 else {}
+
+
 def goals(q0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a, b = q0.copy(), q0.copy()
     a[0] += 0.3
@@ -107,6 +123,7 @@ def run_client(model: str, seconds: float, priority: int) -> dict:
 
 def run_node(model: str, seconds: float, priority: int) -> dict:
     import rclpy  # noqa: F401 - after the environment is set
+    from diagnostic_msgs.msg import DiagnosticArray
     from node_harness import NodeUnderTest
     from rclpy.action import ActionClient
     from sensor_msgs.msg import JointState
@@ -125,6 +142,7 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         js = rig.record(JointState, "joint_states")
         rs = rig.record(RobotStateMsg, "robot_state")
         ls = rig.record(LinkStatistics, "link_statistics")
+        diag = rig.record(DiagnosticArray, "diagnostics")
         js.wait(timeout=10.0)
         rs.wait(timeout=10.0)
         rig.sim.control.reset(motors_on=True)
@@ -133,11 +151,13 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
         js.clear()
         rs.clear()
+        d0 = published(diag)
         time.sleep(min(5.0, seconds / 4))
         idle_t = time.monotonic() - t0
         idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
                 "child_cpu": ((cpu_seconds(child) - k0) / idle_t) if child else float("nan"),
-                "js_rate": len(js.messages) / idle_t, "rs_rate": len(rs.messages) / idle_t}
+                "js_rate": len(js.messages) / idle_t, "rs_rate": len(rs.messages) / idle_t,
+                "published": rate(d0, published(diag))}
         # moving: MoveJoints back and forth
         q0 = np.array(rig.sim.control.status()["q"])
         qa, qb = goals(q0)
@@ -148,6 +168,7 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         rs.clear()
         ls.clear()
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
+        d0 = published(diag)
         moves, failures = 0, []
         while time.monotonic() - t0 < seconds:
             goal = MoveJoints.Goal(positions=(qa if moves % 2 == 0 else qb).tolist(),
@@ -165,7 +186,8 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         move_t = time.monotonic() - t0
         moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
                   "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
-                  "js_rate": len(js.messages) / move_t, "rs_rate": len(rs.messages) / move_t}
+                  "js_rate": len(js.messages) / move_t, "rs_rate": len(rs.messages) / move_t,
+                  "published": rate(d0, published(diag))}
         lat = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
                         for m, t in zip(list(js.messages), list(js.times))])
         lat_rs = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
@@ -217,8 +239,11 @@ def report(client: dict, node: dict, seconds: float) -> None:
     print("\n=== topics (this process subscribing, Python executor) ===")
     for phase in ("idle", "moving"):
         d = node[phase]
-        print(f"{phase:<7} joint_states {d['js_rate']:7.1f}/s  robot_state {d['rs_rate']:7.1f}/s "
-              f"(1000 asked)   CPU: node {d['node_cpu'] * 100:5.1f} %  real-time child "
+        pub = d["published"]
+        print(f"{phase:<7} published by the node: joint_states {pub.get('joint_states', 0):6.1f}/s"
+              f"  robot_state {pub.get('robot_state', 0):6.1f}/s (1000 asked); received here: "
+              f"{d['js_rate']:6.1f}/s, {d['rs_rate']:6.1f}/s")
+        print(f"        CPU: node {d['node_cpu'] * 100:5.1f} %, real-time child "
               f"{d['child_cpu'] * 100:5.1f} % of one core")
     print(f"latency joint_states  {_lat(node['latency_js'])}")
     print(f"latency robot_state   {_lat(node['latency_rs'])}")

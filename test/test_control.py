@@ -251,6 +251,48 @@ def test_move_l_straight_line(sim, robot):
     assert errors(sim) == []
 
 
+@pytest.mark.parametrize("model", MODELS)
+def test_move_l_all_models(model):
+    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect(sim) as robot:
+        goal = robot.read_state().toolTobase_pos_m.copy()
+        goal[:3, 3] += [-0.04, 0.03, 0.05]
+        control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
+        time.sleep(0.3)
+        np.testing.assert_allclose(robot.read_state().toolTobase_pos_m[:3, 3], goal[:3, 3],
+                                   atol=1e-3)
+        assert errors(sim) == []
+
+
+def test_cartesian_impedance_reaches_goal_and_pushes(sim, robot):
+    """Equilibrium pose 3 cm away: the spring pulls the TCP there; a desired wrench shifts it."""
+    robot.set_cartesian_impedance(robot.spec.cartesian_impedance_max)
+    start = robot.read_state().toolTobase_pos_m.copy()
+    goal = start.copy()
+    goal[0, 3] += 0.03
+    gen = control.CartesianMotionGenerator(robot.spec, 0.3, goal)
+    positions = []
+
+    class Imp(control.Controller):
+        kind = OutputKind.CARTESIAN
+
+        def start(self, state):
+            gen.start(state.toolTobase_pos_m.copy())
+            self.n = 0
+
+        def update(self, state, dt):
+            pose, done = gen.step()
+            self.n += done
+            positions.append(state.toolTobase_pos_m[:3, 3].copy())
+            return MotionFinished(pose) if self.n > 800 else pose
+
+    robot.start_move(CM.CARTESIAN_IMPEDANCE, MM.CARTESIAN_POSITION)
+    control.run_controller(robot, Imp(), priority=PRIO)
+    assert errors(sim) == []
+    # a stiff Cartesian spring (3000 N/m), gravity compensated: within 5 mm of the equilibrium
+    assert abs(positions[-1][0] - goal[0, 3]) < 5e-3
+    assert abs(positions[-1][0] - start[0, 3]) > 0.02
+
+
 def test_joint_impedance_reaches_goal(sim, robot):
     robot.set_joint_impedance(robot.spec.joint_impedance_max)
     q0 = robot.read_state().q.copy()

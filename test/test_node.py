@@ -387,8 +387,8 @@ def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
 
 
 def test_at_connect_settings_are_applied():
-    rig = NodeUnderTest("xMatePro7", plugins=False, params={
-        "realtime.priority": 0, "at_connect.collision.apply": True,
+    rig = NodeUnderTest("xMatePro7", plugins=False, loss_threshold=200, params={
+        "realtime.priority": 70, "at_connect.collision.apply": True,
         "at_connect.collision.thresholds": [15.0] * 7, "at_connect.tcp.apply": True,
         "at_connect.tcp.position": [0.0, 0.0, 0.2], "at_connect.filters.apply": True,
         "at_connect.filters.joint_position_hz": 300.0, "joint_prefix": "arm_",
@@ -403,9 +403,10 @@ def test_at_connect_settings_are_applied():
         m = rec.wait(timeout=10.0)
         assert m.name[0] == "arm_joint1"
         st = rig.sim.control.status()
-        assert st["motor_on"] and st["moving"]  # the initial controller runs
+        assert st["motor_on"] and st["moving"], rig.output()  # the initial controller runs
         cs = rig.record(M.ControllerState, "controller_state")
-        cs.wait(lambda c: c.name == "joint_position" and c.status == "running", timeout=5.0)
+        c = cs.wait(timeout=5.0)
+        assert (c.name, c.status) == ("joint_position", "running"), c
         r = rig.call(S.SetMotorPower, "set_motor_power", on=False)
         assert r.success and "stopped joint_position" in r.message, r.message
         st = rig.sim.control.status()

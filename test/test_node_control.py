@@ -28,7 +28,7 @@ from rci_msgs.action import MoveCartesian, MoveJoints  # noqa: E402
 # The machine running the tests is shared: the loop gets a real-time priority and the simulated
 # controller tolerates longer runs of lost cycles than a real one (20), so that a scheduling
 # hiccup does not fail a test about something else. Timing is measured in bench/bench_node.py.
-PARAMS = {"realtime.priority": 30, "diagnostics_rate": 5.0,
+PARAMS = {"realtime.priority": 70, "diagnostics_rate": 5.0,
           "controllers.joint_position.speed_factor": 0.3}
 
 

@@ -37,7 +37,7 @@ class Inputs:
     tcp_connected: bool
     tcp_requests: int
     hardware_id: str = ""
-    extra: dict = field(default_factory=dict)
+    published: dict = field(default_factory=dict)  # messages published per state topic
 
 
 def _kv(values: dict) -> list[KeyValue]:
@@ -96,6 +96,7 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "rejected datagrams": int(st["udp_rejected"] + st["udp_malformed"]),
             "states received": int(st["udp_received"]),
             "tcp connected": inp.tcp_connected, "tcp requests": inp.tcp_requests,
+            **{f"published {k}": v for k, v in inp.published.items()},
         }
         if rate is None:
             level, message = OK, "connected, idle (no commands expected)"

@@ -280,7 +280,8 @@ class Driver:
             controller_message=m.message, dropped_commands=self.dropped, dropped_since_last=since,
             last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
             tcp_requests=self.robot.tcp._command_id,
-            hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}")
+            hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
+            published=dict(p.published))
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))
         ls = LinkStatistics()

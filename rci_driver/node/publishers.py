@@ -1,9 +1,10 @@
-"""The publishing thread: reads the real-time snapshot and publishes at the configured rates.
+"""The publishing thread: reads every state the real-time process logged and publishes them at
+the configured rates.
 
 A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from Python,
-notes/ros2-from-pypi.md). State topics are decimations of the 1 kHz stream: a topic at rate r is
-published on every k-th state, k = round(1000 / r), counted by message_id, so no state is sent
-twice and none is skipped at 1 kHz. The thread sleeps until the next state a topic needs is due.
+notes/ros2-from-pypi.md). It drains the child's log ring (every state, in order), so a late
+wake-up delays messages but loses none. State topics are decimations of the 1 kHz stream: a
+topic at rate r is published on every k-th state, k = round(1000 / r), counted by message_id.
 Stamps are the time the loop received the state (time.time() in the real-time process).
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
 """
@@ -26,7 +27,9 @@ from . import convert
 from .status import LinkMonitor, StatusReader
 
 CYCLE = 0.001
-MONITOR_PERIOD = 0.2  # s between reads of the log ring
+MONITOR_PERIOD = 0.2  # s between the link monitor's reads of the log ring
+BATCH = 200  # states taken from the ring at once
+STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 
 
 class StatePublisher:
@@ -86,7 +89,10 @@ class StatePublisher:
     def _run(self) -> None:
         next_diag = time.monotonic()
         next_monitor = time.monotonic()
-        last_seen = -1
+        next_stale = 0.0
+        tail = self.rtp.ring.head
+        last_record = time.monotonic()
+        last_state = None
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_monitor:
@@ -95,43 +101,44 @@ class StatePublisher:
             diag_rate = self.rates.get("diagnostics_rate", 0.0)
             if diag_rate > 0 and now >= next_diag:
                 next_diag = now + 1.0 / diag_rate
-                try:
-                    self.diagnostics_cb()
-                except Exception as e:  # noqa: BLE001 - keep publishing states
-                    if not self.node.context.ok():
-                        return
-                    self.node.get_logger().error(f"diagnostics: {type(e).__name__}: {e}",
-                                                 throttle_duration_sec=10.0)
-            try:
-                st = self.reader.read()
-            except TimeoutError:
-                st = None
+                if not self._guard("diagnostics", self.diagnostics_cb):
+                    return
             periods = self._periods()
-            wait = 0.01
-            if st is not None and st["t_state"]:
-                mid = int(st["state"]["message_id"])
-                if mid != last_seen:
-                    last_seen = mid
-                    try:
-                        self._publish(st, mid, periods)
-                    except Exception as e:  # noqa: BLE001 - at shutdown the context goes first
-                        if not self.node.context.ok():
-                            return
-                        self.node.get_logger().error(f"publishing: {type(e).__name__}: {e}",
-                                                     throttle_duration_sec=10.0)
-                if periods:
-                    due = min(self._last_id[t] + k for t, k in periods.items())
-                    ahead = max(1, due - mid)
-                    age = time.time() - float(st["t_state"])
-                    wait = max(0.0002, ahead * CYCLE - age + 0.0002)
-                    if not st["connected"]:
-                        wait = 0.01
+            records, tail, _lost = self.rtp.read_log(tail, BATCH)
+            if len(records):
+                last_record = now
+                last_state = records["state"][-1].copy()
+                for rec in records:
+                    if not self._guard("publishing", self._publish, rec["state"],
+                                       float(rec["t_recv"]), periods, True):
+                        return
+                if len(records) == BATCH:
+                    continue
+            elif last_state is not None and now - last_record > STALE_AFTER and now > next_stale:
+                # No state: say so once a second on robot_state (its values are then stale).
+                next_stale = now + 1.0
+                stamp = convert.stamp(time.time())
+                if not self._guard("publishing", self._robot_state, None, last_state, stamp,
+                                   False):
+                    return
+            wait = CYCLE if periods else 0.01
             wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
             self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
 
-    def _publish(self, st, mid: int, periods: dict[str, int]) -> None:
-        state = wire.RobotState(st["state"], self.rtp.packing)
-        rec = st["state"]
+    def _guard(self, what: str, fn, *args) -> bool:
+        """Run fn; log what failed; False once the ROS context is gone (the thread ends)."""
+        try:
+            fn(*args)
+        except Exception as e:  # noqa: BLE001 - keep publishing; at shutdown the context goes first
+            if not self.node.context.ok():
+                return False
+            self.node.get_logger().error(f"{what}: {type(e).__name__}: {e}",
+                                         throttle_duration_sec=10.0)
+        return True
+
+    def _publish(self, rec, t_recv: float, periods: dict[str, int], connected: bool) -> None:
+        """One state of the stream: the latched mode, error onset, and every topic now due."""
+        mid = int(rec["message_id"])
         mode = int(rec["robot_mode"])
         if mode != self._robot_mode:
             self._robot_mode = mode
@@ -141,32 +148,33 @@ class StatePublisher:
             self.on_error_onset()
         self._errors_seen = errors
         stamp = None
+        state = None
         for topic, k in periods.items():
             last = self._last_id[topic]
             if mid - last < k and mid >= last:
                 continue
-            # Keep the k-grid when a read came late (else every late read lowers the rate).
+            # Keep the k-grid when a state was lost (else every loss lowers the rate).
             late = mid - last - k
             self._last_id[topic] = mid - late if 0 < late < k else mid
-            stamp = stamp or convert.stamp(float(st["t_state"]))
-            getattr(self, "_" + topic)(state, st, stamp)
+            stamp = stamp or convert.stamp(t_recv)
+            state = state or wire.RobotState(rec, self.rtp.packing)
+            getattr(self, "_" + topic)(state, rec, stamp, connected)
             self.published[topic] += 1
 
-    def _joint_states(self, state, st, stamp) -> None:
+    def _joint_states(self, state, rec, stamp, connected) -> None:
         msg = self._js
         msg.header.stamp = stamp
         convert.fill_joint_state(msg, state)
         self.pub["joint_states"].publish(msg)
 
-    def _robot_state(self, state, st, stamp) -> None:
+    def _robot_state(self, state, rec, stamp, connected) -> None:
         msg = self._rs  # reused: publish() serialises before it returns
         msg.header.stamp = stamp
         power, stop = self.tcp_status()
-        self._rs_filler.fill(msg, st["state"], bool(power), int(stop or 0), bool(st["connected"]))
+        self._rs_filler.fill(msg, rec, bool(power), int(stop or 0), connected)
         self.pub["robot_state"].publish(msg)
 
-    def _wrench(self, state, st, stamp) -> None:
-        rec = st["state"]
+    def _wrench(self, state, rec, stamp, connected) -> None:
         for topic, field, frame in (("wrench", "tau_ext_in_base", self.frames["base"]),
                                     ("wrench_fc", "tau_ext_in_stiff", self.frames["fc"])):
             msg = WrenchStamped()
@@ -175,9 +183,9 @@ class StatePublisher:
             convert.fill_wrench(msg, rec[field])
             self.pub[topic].publish(msg)
 
-    def _tcp_pose(self, state, st, stamp) -> None:
+    def _tcp_pose(self, state, rec, stamp, connected) -> None:
         msg = PoseStamped()
         msg.header.stamp = stamp
         msg.header.frame_id = self.frames["base"]
-        convert.fill_pose(msg.pose, st["state"]["toolTobase_pos_m"].reshape(4, 4))
+        convert.fill_pose(msg.pose, rec["toolTobase_pos_m"])
         self.pub["tcp_pose"].publish(msg)
