@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import struct
 import sys
 import time
 
@@ -71,6 +72,30 @@ def sim_counters(sim: SimProcess) -> dict:
     return {"success": executed / max(1, executed + missed), "missed": missed,
             "longest": c["longest_miss_run"], "executed": executed,
             "reflexes": c["reflexes"], "errors": s["errors"]}
+
+
+class StampRecorder:
+    """Receive times and header stamps of a topic, from the serialized bytes (raw=True: no
+    deserialization, so this process keeps up at 1 kHz and the latency is the node's)."""
+
+    _STAMP = struct.Struct("<iI")  # after the 4-byte CDR encapsulation header
+
+    def __init__(self, node, msg_type, topic: str) -> None:
+        self.stamps: list[float] = []
+        self.times: list[float] = []
+        self.sub = node.create_subscription(msg_type, topic, self._on, 100, raw=True)
+
+    def _on(self, data: bytes) -> None:
+        self.times.append(time.time())
+        sec, nsec = self._STAMP.unpack_from(data, 4)
+        self.stamps.append(sec + nsec * 1e-9)
+
+    def clear(self) -> None:
+        self.stamps, self.times = [], []
+
+    def latency(self) -> np.ndarray:
+        n = min(len(self.stamps), len(self.times))
+        return np.array(self.times[:n]) - np.array(self.stamps[:n])
 
 
 def published(diag) -> tuple[float, dict]:
@@ -139,12 +164,11 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
     try:
         pid = rig.proc.pid
         child = realtime_child(pid)
-        js = rig.record(JointState, "joint_states")
-        rs = rig.record(RobotStateMsg, "robot_state")
+        js = StampRecorder(rig.client, JointState, rig.topic("joint_states"))
+        rs = StampRecorder(rig.client, RobotStateMsg, rig.topic("robot_state"))
         ls = rig.record(LinkStatistics, "link_statistics")
         diag = rig.record(DiagnosticArray, "diagnostics")
-        js.wait(timeout=10.0)
-        rs.wait(timeout=10.0)
+        diag.wait(timeout=10.0)
         rig.sim.control.reset(motors_on=True)
         # idle: states published at 1 kHz, no motion
         time.sleep(1.0)
@@ -156,7 +180,7 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         idle_t = time.monotonic() - t0
         idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
                 "child_cpu": ((cpu_seconds(child) - k0) / idle_t) if child else float("nan"),
-                "js_rate": len(js.messages) / idle_t, "rs_rate": len(rs.messages) / idle_t,
+                "js_rate": len(js.times) / idle_t, "rs_rate": len(rs.times) / idle_t,
                 "published": rate(d0, published(diag))}
         # moving: MoveJoints back and forth
         q0 = np.array(rig.sim.control.status()["q"])
@@ -186,12 +210,9 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         move_t = time.monotonic() - t0
         moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
                   "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
-                  "js_rate": len(js.messages) / move_t, "rs_rate": len(rs.messages) / move_t,
+                  "js_rate": len(js.times) / move_t, "rs_rate": len(rs.times) / move_t,
                   "published": rate(d0, published(diag))}
-        lat = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
-                        for m, t in zip(list(js.messages), list(js.times))])
-        lat_rs = np.array([t - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
-                           for m, t in zip(list(rs.messages), list(rs.times))])
+        lat, lat_rs = js.latency(), rs.latency()
         stats = list(ls.messages)
         client.destroy()
         return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
@@ -236,7 +257,7 @@ def report(client: dict, node: dict, seconds: float) -> None:
               f"{d['reflexes']} {d['errors'] or ''}")
     if node["failures"]:
         print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
-    print("\n=== topics (this process subscribing, Python executor) ===")
+    print("\n=== topics (this process subscribing raw: no deserialization) ===")
     for phase in ("idle", "moving"):
         d = node[phase]
         pub = d["published"]

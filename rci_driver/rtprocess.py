@@ -284,7 +284,6 @@ class RealtimeProcess:
                          local_port=local_port, priority=priority, cpu=cpu,
                          log_capacity=log_capacity, loop_config=loop_config,
                          preload=tuple(preload))
-        self._status = np.zeros((), STATUS_DTYPE)
         self._setpoint = np.zeros((), SETPOINT_DTYPE)
         self._conn = None
         self._proc = None
@@ -313,14 +312,16 @@ class RealtimeProcess:
 
     def status(self) -> np.ndarray:
         """A copy of the child's status record (state, link statistics, controller)."""
-        self.status_shm.read(self._status)
-        return self._status.copy()
+        out = np.zeros((), STATUS_DTYPE)  # per call: callers may be on several threads
+        self.status_shm.read(out)
+        return out
 
     def state(self) -> wire.RobotState | None:
         """The newest RobotState, or None before the first one."""
-        if self.status_shm.read(self._status) < 0 or not self._status["t_state"]:
+        status = np.zeros((), STATUS_DTYPE)
+        if self.status_shm.read(status) < 0 or not status["t_state"]:
             return None
-        return wire.RobotState(self._status["state"].copy(), self.packing)
+        return wire.RobotState(status["state"].copy(), self.packing)
 
     def run_controller(self, factory: str, params: dict | None = None) -> None:
         self._conn.send(("run", factory, params or {}))

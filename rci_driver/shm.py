@@ -11,6 +11,7 @@ are numpy structured dtypes; shared memory comes from multiprocessing.shared_mem
 
 from __future__ import annotations
 
+import time
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -73,19 +74,24 @@ class Snapshot(_Block):
     def end(self) -> None:
         self._seq += 1
 
-    def read(self, out: np.ndarray, tries: int = 100) -> int:
+    def read(self, out: np.ndarray, timeout: float = 0.005) -> int:
         """Copy the record into `out`; returns the write count it belongs to, -1 if none yet.
 
-        Retries while a write is in progress; the writer is never blocked by a reader.
+        Retries while a write is in progress (a write takes tens of µs), for up to `timeout` s;
+        the writer is never blocked by a reader.
         """
-        for _ in range(tries):
+        deadline = 0.0
+        while True:
             s1 = int(self._seq)
-            if s1 & 1:
-                continue
-            out[...] = self._rec
-            if int(self._seq) == s1:
-                return s1 // 2 if s1 else -1
-        raise TimeoutError("shared snapshot kept changing while being read")
+            if not s1 & 1:
+                out[...] = self._rec
+                if int(self._seq) == s1:
+                    return s1 // 2 if s1 else -1
+            now = time.perf_counter()
+            if not deadline:
+                deadline = now + timeout
+            elif now > deadline:
+                raise TimeoutError("shared snapshot kept changing while being read")
 
 
 class Ring(_Block):

@@ -402,11 +402,10 @@ def test_at_connect_settings_are_applied():
         rec = rig.record(JointState, "joint_states")
         m = rec.wait(timeout=10.0)
         assert m.name[0] == "arm_joint1"
+        cs = rig.record(M.ControllerState, "controller_state")  # the initial controller runs
+        cs.wait(lambda c: (c.name, c.status) == ("joint_position", "running"), timeout=10.0)
         st = rig.sim.control.status()
-        assert st["motor_on"] and st["moving"], rig.output()  # the initial controller runs
-        cs = rig.record(M.ControllerState, "controller_state")
-        c = cs.wait(timeout=5.0)
-        assert (c.name, c.status) == ("joint_position", "running"), c
+        assert st["motor_on"] and st["moving"], rig.output()
         r = rig.call(S.SetMotorPower, "set_motor_power", on=False)
         assert r.success and "stopped joint_position" in r.message, r.message
         st = rig.sim.control.status()

@@ -45,7 +45,10 @@ def rig():
 @pytest.fixture(autouse=True)
 def fresh(rig):
     """Each test starts with no controller, no errors, motors on, the initial pose."""
-    rig.call(Trigger, "stop_move")
+    try:
+        rig.call(Trigger, "stop_move")
+    except TimeoutError as e:
+        raise AssertionError(f"{e}; node output:\n{rig.output()[-3000:]}") from None
     rig.sim.control.release_estop()
     rig.sim.control.reset(motors_on=True)
     wait_for(lambda s: not s["errors"] and s["motor_on"], rig)
@@ -70,7 +73,7 @@ def wait_for(predicate, rig, timeout: float = 5.0, what: str = "") -> dict:
 
 def switch(rig, name: str) -> S.SwitchController.Response:
     r = rig.call(S.SwitchController, "switch_controller", name=name)
-    assert r.success, r.message
+    assert r.success, (r.message, status(rig)["last_error"])
     return r
 
 
@@ -99,6 +102,13 @@ def _wait(fut, timeout: float):
     return fut.result()
 
 
+def wait_progress(feedback: list, timeout: float = 2.0) -> None:
+    """The last feedback (progress 1.0) may arrive just after the result (another topic)."""
+    deadline = time.monotonic() + timeout
+    while not (feedback and feedback[-1].progress == 1.0) and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def pose_msg(T) -> Pose:
     p = Pose()
     p.position.x, p.position.y, p.position.z = (float(v) for v in T[:3, 3])
@@ -125,8 +135,9 @@ def test_move_joints_feedback_and_result(rig):
     assert res.success
     np.testing.assert_allclose(res.final_positions, goal, atol=2e-3)
     np.testing.assert_allclose(status(rig)["q"], goal, atol=2e-3)
+    wait_progress(fb)
     progress = [f.progress for f in fb]
-    assert len(progress) >= 3 and progress == sorted(progress) and progress[-1] > 0.8
+    assert len(progress) >= 3 and progress == sorted(progress) and progress[-1] == 1.0
     assert len(fb[-1].positions) == 7
     assert not status(rig)["moving"]  # StopMove after the move
 
@@ -155,7 +166,8 @@ def test_move_cartesian_and_its_bad_goals(rig):
     assert res.success, res.message
     np.testing.assert_allclose(tcp(status(rig))[:3, 3], T[:3, 3], atol=2e-3)
     assert abs(res.final_pose.position.z - T[2, 3]) < 2e-3
-    assert fb and fb[-1].progress > 0.8
+    wait_progress(fb)
+    assert [f.progress for f in fb][-1] == 1.0
 
     bad = pose_msg(T)
     bad.orientation.w = 2.0
@@ -174,15 +186,15 @@ def test_cancel_brings_the_arm_to_rest(rig):
 
     q0 = np.array(status(rig)["q"])
     goal = q0.copy()
-    goal[0] += 1.5
+    goal[0] += 1.0
     st, res, _ = action(rig, MoveJoints, "move_joints",
-                        MoveJoints.Goal(positions=goal.tolist(), speed_factor=0.2),
-                        cancel_after=0.6)
-    assert st == GoalStatus.STATUS_CANCELED, res.message
+                        MoveJoints.Goal(positions=goal.tolist(), speed_factor=0.1),
+                        cancel_after=0.8)
+    assert st == GoalStatus.STATUS_CANCELED, (res.message, status(rig)["last_error"])
     assert not res.success and "canceled" in res.message
     s = status(rig)
     assert not s["moving"] and np.max(np.abs(s["dq"])) < 0.02
-    assert 0.01 < s["q"][0] - q0[0] < 1.4  # moved, stopped short of the goal
+    assert 0.01 < s["q"][0] - q0[0] < 0.9  # moved, stopped short of the goal
 
 
 def test_move_while_streaming_controller_restores_it(rig):

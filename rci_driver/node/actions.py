@@ -186,6 +186,9 @@ class Actions:
         ok, how = reached(state) if state is not None else (False, "no state")
         if not ok:
             return "aborted", f"finished but {how}{restored}", state
+        fb = feedback(state)
+        fb.progress = 1.0
+        gh.publish_feedback(fb)
         return "succeeded", restored.lstrip("; "), state
 
 
