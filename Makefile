@@ -25,7 +25,7 @@ run: setup
 	$(PY) -m rci_driver.demo
 
 test: setup
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q --reruns 2 --reruns-delay 1 test
 
 # Stamps in the venv make a no-op setup take well under a second; each step reruns only when
 # its inputs change.

@@ -14,17 +14,17 @@ from collections.abc import Callable
 import numpy as np
 
 from . import wire
+from .controllers.move import MoveCartesian, MoveJoints
 from .errors import ArgumentError, RciError
 from .loop import (
     KIND_OF_CONTROLLER,
     CallbackController,
     Controller,
     LoopConfig,
-    MotionFinished,
     OutputKind,
     RealtimeLoop,
 )
-from .motion import CartesianMotionGenerator, JointMotionGenerator, OnlineJointTarget
+from .motion import OnlineJointTarget, cartesian_move_speed, joint_move_speed
 from .rt import RealtimeStatus, gc_paused, make_normal, make_realtime
 
 DEFAULT_PRIORITY = 80
@@ -77,114 +77,15 @@ def control(robot, callback: Callable, kind: OutputKind | None = None,
     return run_controller(robot, CallbackController(callback, kind), config, priority)
 
 
-class _JointGoal(Controller):
-    name = "move_j"
-    kind = OutputKind.JOINT
-
-    def __init__(self, generator: JointMotionGenerator) -> None:
-        self.generator = generator
-
-    def start(self, state):
-        self.generator.start(state.q.copy())
-
-    def update(self, state, dt):
-        q, done = self.generator.step()
-        return MotionFinished(q) if done else q
-
-
-class _CartesianGoal(Controller):
-    name = "move_l"
-    kind = OutputKind.CARTESIAN
-
-    def __init__(self, generator: CartesianMotionGenerator, psi: float | None) -> None:
-        self.generator = generator
-        self.psi = psi
-
-    def start(self, state):
-        self.generator.start(state.toolTobase_pos_m.copy())
-        if self.psi is None and state.n == 7:
-            self.psi = float(state.psi_m)
-
-    def update(self, state, dt):
-        pose, done = self.generator.step()
-        out = (pose, self.psi) if self.psi is not None else pose
-        return MotionFinished(out) if done else out
-
-
-TCP_SPEED_SHARE = 0.9  # of dp_max that a joint move's planned TCP speed may reach
-
-
-def tcp_limited_joint_move(robot, q_start, q_goal, speed_factor: float) -> JointMotionGenerator:
-    """A JointMotionGenerator whose planned TCP speed stays inside the Cartesian velocity limit.
-
-    Joint limits alone let a fast joint move sweep the TCP faster than dp_max (1 m/s), which the
-    controller may refuse (kActualCartesianVelocityLimitsViolation); so the planned path is
-    sampled through the Jacobian and the speed factor lowered until it fits.
-    """
-    model = robot.model
-    spec = robot.spec
-    limit = TCP_SPEED_SHARE * spec.dp_max
-    for _ in range(5):
-        generator = JointMotionGenerator(spec, speed_factor, q_goal)
-        generator.start(q_start)
-        peak = 0.0
-        for q, dq in zip(*generator.samples(), strict=True):
-            twist = model.jacobian(q) @ dq
-            peak = max(peak, np.linalg.norm(twist[:3]) / limit[0],
-                       np.linalg.norm(twist[3:]) / limit[1])
-        if peak <= 1.0:
-            break
-        speed_factor = speed_factor / (peak * 1.05)
-    return generator
-
-
 def move_j(robot, q_goal, speed_factor: float = 0.2, config: LoopConfig | None = None,
            priority: int = DEFAULT_PRIORITY) -> wire.RobotState:
     """Joint move to q_goal, all joints synchronised (the SDK's MOVEJ / JointMotionGenerator),
     slowed where needed so that the TCP stays inside the Cartesian velocity limit."""
-    generator = tcp_limited_joint_move(robot, robot.read_state().q.copy(), q_goal, speed_factor)
-    robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
-    return run_controller(robot, _JointGoal(generator), config, priority)
-
-
-JOINT_SPEED_SHARE = 0.9  # of dq_max / ddq_max that a Cartesian move's joints may reach
-PATH_SAMPLES = 60
-
-
-def joint_limited_cartesian_move(robot, q_start, pose_goal, speed_factor: float,
-                                 psi: float | None) -> CartesianMotionGenerator:
-    """A straight-line generator slow enough that the joints it needs stay inside their limits.
-
-    A straight TCP line at the Cartesian limits can need joint rates beyond dq_max near
-    singular poses, which the controller refuses; the path is solved by IK at PATH_SAMPLES points
-    and the speed factor lowered until q'(s) s' and q''(s) s'^2 + q'(s) s'' fit.
-    """
-    model, spec = robot.model, robot.spec
-    start = model.fk(q_start)
-    qs = [np.asarray(q_start, dtype=float)]
-    s_grid = np.linspace(0.0, 1.0, PATH_SAMPLES)
-    probe = CartesianMotionGenerator(spec, speed_factor, pose_goal)
-    probe.start(start)
-    for s in s_grid[1:]:
-        qs.append(model.ik(probe.pose_at(s), qs[-1], psi=psi))
-    q = np.array(qs)
-    h = s_grid[1]
-    d1 = np.gradient(q, h, axis=0)
-    d2 = np.gradient(d1, h, axis=0)
-    vmax, amax = JOINT_SPEED_SHARE * spec.dq_max, JOINT_SPEED_SHARE * spec.ddq_max
-    for _ in range(5):
-        generator = CartesianMotionGenerator(spec, speed_factor, pose_goal)
-        generator.start(start)
-        sv, sa = generator.path_rate_limits
-        if generator.duration == 0.0:
-            return generator
-        rv = float((np.abs(d1) * sv / vmax).max())
-        ra = float(((np.abs(d2) * sv**2 + np.abs(d1) * sa) / amax).max())
-        ratio = max(rv, math.sqrt(ra))
-        if ratio <= 1.0:
-            break
-        speed_factor = speed_factor / (ratio * 1.05)
-    return generator
+    q_start = robot.read_state().q.copy()
+    speed = joint_move_speed(robot.model, q_start, q_goal, speed_factor)
+    mover = MoveJoints(robot.spec, {"goal": q_goal, "speed_factor": speed}, None)
+    robot.start_move(mover.controller_mode, mover.motion_mode)
+    return run_controller(robot, mover, config, priority)
 
 
 def move_l(robot, pose_goal, speed_factor: float = 0.2, psi: float | None = None,
@@ -194,10 +95,12 @@ def move_l(robot, pose_goal, speed_factor: float = 0.2, psi: float | None = None
     state = robot.read_state()
     if psi is None and robot.spec.has_elbow:
         psi = float(state.psi_m)
-    generator = joint_limited_cartesian_move(robot, state.q.copy(), pose_goal, speed_factor, psi)
-    robot.start_move(wire.ControllerMode.CARTESIAN_POSITION,
-                     wire.StartMotionMode.CARTESIAN_POSITION)
-    return run_controller(robot, _CartesianGoal(generator, psi), config, priority)
+    speed = cartesian_move_speed(robot.model, state.q.copy(), pose_goal, speed_factor, psi)
+    params = {"goal": np.ravel(pose_goal), "speed_factor": speed,
+              "elbow": math.nan if psi is None else psi}
+    mover = MoveCartesian(robot.spec, params, None)
+    robot.start_move(mover.controller_mode, mover.motion_mode)
+    return run_controller(robot, mover, config, priority)
 
 
 class _StreamedJoints(Controller):

@@ -348,3 +348,74 @@ class OnlineJointTarget:
     @property
     def acceleration(self) -> np.ndarray:
         return np.array(self._inp.current_acceleration)
+
+
+# --------------------------------------------------------------------------------------------
+# Speed factors that keep a whole move inside the limits of the other space
+
+TCP_SPEED_SHARE = 0.9  # of dp_max that a joint move's planned TCP speed may reach
+
+
+def joint_move_speed(model, q_start, q_goal, speed_factor: float) -> float:
+    """The speed factor (at most `speed_factor`) at which a joint move keeps its planned TCP
+    speed inside the Cartesian velocity limit; `model` is a model.RobotModel (TCP included).
+
+    Joint limits alone let a fast joint move sweep the TCP faster than dp_max (1 m/s), which the
+    controller may refuse (kActualCartesianVelocityLimitsViolation); so the planned path is
+    sampled through the Jacobian and the speed factor lowered until it fits.
+    """
+    spec = model.spec
+    limit = TCP_SPEED_SHARE * spec.dp_max
+    for _ in range(5):
+        generator = JointMotionGenerator(spec, speed_factor, q_goal)
+        generator.start(q_start)
+        peak = 0.0
+        for q, dq in zip(*generator.samples(), strict=True):
+            twist = model.jacobian(q) @ dq
+            peak = max(peak, np.linalg.norm(twist[:3]) / limit[0],
+                       np.linalg.norm(twist[3:]) / limit[1])
+        if peak <= 1.0:
+            break
+        speed_factor = speed_factor / (peak * 1.05)
+    return speed_factor
+
+
+JOINT_SPEED_SHARE = 0.9  # of dq_max / ddq_max that a Cartesian move's joints may reach
+PATH_SAMPLES = 60
+
+
+def cartesian_move_speed(model, q_start, pose_goal, speed_factor: float,
+                         psi: float | None) -> float:
+    """The speed factor (at most `speed_factor`) at which a straight-line move keeps the joints
+    it needs inside their limits; `model` is a model.RobotModel (TCP included).
+
+    A straight TCP line at the Cartesian limits can need joint rates beyond dq_max near
+    singular poses, which the controller refuses; the path is solved by IK at PATH_SAMPLES points
+    and the speed factor lowered until q'(s) s' and q''(s) s'^2 + q'(s) s'' fit.
+    """
+    spec = model.spec
+    start = model.fk(q_start)
+    qs = [np.asarray(q_start, dtype=float)]
+    s_grid = np.linspace(0.0, 1.0, PATH_SAMPLES)
+    probe = CartesianMotionGenerator(spec, speed_factor, pose_goal)
+    probe.start(start)
+    for s in s_grid[1:]:
+        qs.append(model.ik(probe.pose_at(s), qs[-1], psi=psi))
+    q = np.array(qs)
+    h = s_grid[1]
+    d1 = np.gradient(q, h, axis=0)
+    d2 = np.gradient(d1, h, axis=0)
+    vmax, amax = JOINT_SPEED_SHARE * spec.dq_max, JOINT_SPEED_SHARE * spec.ddq_max
+    for _ in range(5):
+        generator = CartesianMotionGenerator(spec, speed_factor, pose_goal)
+        generator.start(start)
+        sv, sa = generator.path_rate_limits
+        if generator.duration == 0.0:
+            return speed_factor
+        rv = float((np.abs(d1) * sv / vmax).max())
+        ra = float(((np.abs(d2) * sv**2 + np.abs(d1) * sa) / amax).max())
+        ratio = max(rv, math.sqrt(ra))
+        if ratio <= 1.0:
+            break
+        speed_factor = speed_factor / (ratio * 1.05)
+    return speed_factor

@@ -39,6 +39,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ControllerState.msg"
   "msg/ControllerInfo.msg"
   "msg/LinkStatistics.msg"
+  "msg/LoopCycle.msg"
+  "msg/ServiceCall.msg"
   "srv/SetMotorPower.srv"
   "srv/GetMotorState.srv"
   "srv/SetCollisionBehavior.srv"

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from rci_driver import control, wire
+from rci_driver.controllers.move import MoveCartesian
 from rci_driver.errors import ArgumentError, ControlError
 from rci_driver.loop import LoopConfig, LoopPolicy, MotionFinished, OutputKind
 from rci_driver.model import RobotModel
+from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
 from rci_driver.robot import Robot
 from rci_driver.sim import SimProcess
 from rci_driver.spec import MODELS, load_spec
@@ -226,17 +228,17 @@ def test_move_l_straight_line(sim, robot):
     goal = start.copy()
     goal[:3, 3] += [0.05, -0.04, 0.03]
     seen = []
-    orig = control._CartesianGoal.update
+    orig = MoveCartesian.update
 
     def spy(self, state, dt):
         seen.append(state.toolTobase_pos_m[:3, 3].copy())
         return orig(self, state, dt)
 
-    control._CartesianGoal.update = spy
+    MoveCartesian.update = spy
     try:
         control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
     finally:
-        control._CartesianGoal.update = orig
+        MoveCartesian.update = orig
     time.sleep(0.3)
     end = robot.read_state()
     np.testing.assert_allclose(end.toolTobase_pos_m[:3, 3], goal[:3, 3], atol=1e-3)
@@ -269,7 +271,7 @@ def test_cartesian_impedance_reaches_goal_and_pushes(sim, robot):
     start = robot.read_state().toolTobase_pos_m.copy()
     goal = start.copy()
     goal[0, 3] += 0.03
-    gen = control.CartesianMotionGenerator(robot.spec, 0.3, goal)
+    gen = CartesianMotionGenerator(robot.spec, 0.3, goal)
     positions = []
 
     class Imp(control.Controller):
@@ -299,7 +301,7 @@ def test_joint_impedance_reaches_goal(sim, robot):
     goal = q0.copy()
     goal[0] += 0.2
     robot.start_move(CM.JOINT_IMPEDANCE, MM.JOINT_POSITION)
-    gen = control.JointMotionGenerator(robot.spec, 0.5, goal)
+    gen = JointMotionGenerator(robot.spec, 0.5, goal)
 
     class Imp(control.Controller):
         kind = OutputKind.JOINT

@@ -20,7 +20,12 @@ from rci_driver import validate
 from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import ArgumentError, RciError
 from rci_driver.model import IKError
-from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
+from rci_driver.motion import (
+    CartesianMotionGenerator,
+    JointMotionGenerator,
+    cartesian_move_speed,
+    joint_move_speed,
+)
 from rci_msgs.action import MoveCartesian, MoveJoints
 
 from . import convert
@@ -78,6 +83,7 @@ class Actions:
                                    spec.q_max, "rad")
             sf = speed_factor(gh.request.speed_factor)
             state = d.state()
+            sf = joint_move_speed(d.model(), state.q.copy(), goal, sf)  # TCP inside dp_max
             plan = JointMotionGenerator(spec, sf, goal)
             plan.start(state.q.copy())
         except (RciError, ValueError) as e:
@@ -123,6 +129,8 @@ class Actions:
             except IKError as e:
                 raise ArgumentError("target", "pose", "a reachable pose",
                                     detail=f"is not reachable: {e}") from None
+            psi = elbow if math.isfinite(elbow) else None
+            sf = cartesian_move_speed(d.model(), state.q.copy(), T, sf, psi)  # joints in limits
             plan = CartesianMotionGenerator(spec, sf, T)
             plan.start(state.toolTobase_pos_m.copy())
         except (RciError, ValueError) as e:

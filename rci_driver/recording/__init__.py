@@ -1,0 +1,11 @@
+"""Session recording: every driver session into an MCAP bag (rosbag2's ros2 profile), with
+recovery of a hard-killed session, replay (to ROS topics or into the simulator) and a report.
+
+See docs/recording.md. `Recorder` is what the node uses.
+"""
+
+from .bagmeta import QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR, qos_profile, qos_yaml
+from .writer import LOOP_TOPIC, PARAMETERS_TOPIC, ROBOT_MODEL_TOPIC, SERVICE_TOPIC, Recorder
+
+__all__ = ["LOOP_TOPIC", "PARAMETERS_TOPIC", "QOS_DEFAULT", "QOS_LATCHED", "QOS_SENSOR",
+           "ROBOT_MODEL_TOPIC", "SERVICE_TOPIC", "Recorder", "qos_profile", "qos_yaml"]

@@ -1,0 +1,413 @@
+"""Recorder: one driver session into one MCAP bag that rosbag2 can play and rosbags can read.
+
+    rec = Recorder("~/rci_sessions", "pick_test", model="xMatePro7")
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    rec.write("/joint_states", msg, t_ns)              # an rclpy message or CDR bytes
+    rec.write_loop_records(records)                     # RealtimeProcess.read_log() batches
+    rec.close()
+
+Nothing here blocks its caller: every write goes into a bounded queue that a writer thread
+drains; a full queue drops the write and counts it (`dropped`, also stored in the bag at close).
+The writer finishes a chunk at least every `flush_interval` s (and fsyncs), so a process killed
+hard loses only its last chunk: `python -m rci_driver.recording.recover <bag>` reads the rest.
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import yaml
+from mcap.writer import CompressionType, Writer
+
+from . import bagmeta, cdrsize, schema
+from .loopcycle import LoopCycleEncoder
+
+LOOP_TOPIC = "/rci/loop"
+SERVICE_TOPIC = "/rci/service_calls"
+PARAMETERS_TOPIC = "/rci/parameters"
+ROBOT_MODEL_TOPIC = "/rci/robot_model"
+ROSOUT_TOPIC = "/rosout"
+STRING_TYPE = "std_msgs/msg/String"
+LOOP_TYPE = "rci_msgs/msg/LoopCycle"
+SERVICE_TYPE = "rci_msgs/msg/ServiceCall"
+LOG_TYPE = "rcl_interfaces/msg/Log"
+RECORDER_METADATA = "rci_recorder"  # MCAP metadata record with the recorder's counters
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}
+LIBRARY = "rci_driver.recording"
+
+
+def to_plain(value):
+    """Messages, dataclasses and numpy values -> plain lists/dicts/scalars (for YAML)."""
+    if hasattr(value, "get_fields_and_field_types"):
+        return {k: to_plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): to_plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (bytes, bytearray)):
+        return list(value)
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+        return [to_plain(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def one_line_yaml(value) -> str:
+    return yaml.safe_dump(to_plain(value), default_flow_style=True, width=1 << 30,
+                          sort_keys=False).strip()
+
+
+def service_type_of(request_msg) -> str:
+    """'pkg/srv/Type' of an rclpy service request (or response) instance; '' if not one."""
+    cls = type(request_msg)
+    parts = cls.__module__.split(".")
+    name = cls.__name__.rsplit("_", 1)[0]
+    return f"{parts[0]}/srv/{name}" if len(parts) > 1 and parts[1] == "srv" else ""
+
+
+def session_folder(parent: Path, name: str) -> Path:
+    """`<parent>/<YYYY-mm-dd_HH-MM-SS>_<name>`, with _2, _3 ... if that exists already."""
+    stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+    base = Path(parent).expanduser() / f"{stamp}_{name}"
+    path, k = base, 1
+    while path.exists():
+        k += 1
+        path = base.with_name(f"{base.name}_{k}")
+    return path
+
+
+class Recorder:
+    """Writes one session; see the module docstring. Thread-safe writers, one writer thread."""
+
+    def __init__(self, folder, session_name: str | None = None, compression: str = "zstd",
+                 chunk_size: int = 1 << 20, queue_limit: int = 20_000,
+                 flush_interval: float = 0.5, fsync: bool = True, model: str | None = None,
+                 frame_id: str = "base") -> None:
+        """`folder`: where session folders go. `queue_limit`: messages waiting for the writer
+        (a loop batch counts its records) before writes are dropped; a message is at most a
+        few kB, so the queue holds at most about queue_limit * 2 kB. `model`: the arm, for the
+        joint count of the loop records (else write_robot_model sets it; default 7 joints)."""
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression {compression!r}: expected one of zstd, lz4, none")
+        if queue_limit < 1:
+            raise ValueError(f"queue_limit {queue_limit!r} must be >= 1")
+        if not (flush_interval > 0):
+            raise ValueError(f"flush_interval {flush_interval!r} must be > 0 s")
+        name = session_name or "session"
+        if not name.replace("-", "").replace("_", "").replace(".", "").isalnum():
+            raise ValueError(f"session_name {name!r}: use letters, digits, '-', '_' and '.'")
+        self.path = session_folder(Path(folder), name)
+        self.path.mkdir(parents=True)
+        self.mcap_path = self.path / f"{name}.mcap"
+        self.queue_limit = int(queue_limit)
+        self.flush_interval = float(flush_interval)
+        self.fsync = bool(fsync)
+        self.frame_id = frame_id
+        self.model = model
+        self.dropped = 0  # writes refused because the queue was full (or the writer failed)
+        self.ring_lost = 0  # loop records overwritten in the ring before they were read
+        self.written = 0  # messages in the file
+        self.error: BaseException | None = None
+        self.writer_cpu = 0.0  # s of CPU the writer thread used
+        self._lock = threading.Lock()
+        self._queue: deque = deque()
+        self._pending = 0
+        self._topics: dict[str, tuple[str, str]] = {}  # name -> (type, qos) as accepted
+        self._encoder = LoopCycleEncoder(self._slots(model), frame_id)
+        self._closing = False
+        self._closed = False
+        self._wake = threading.Event()
+        self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed by close()
+        self._mcap = Writer(self._file, chunk_size=int(chunk_size),
+                            compression=COMPRESSIONS[compression])
+        self._mcap.start(profile="ros2", library=LIBRARY)
+        self._info = bagmeta.BagInfo(self.mcap_path.name)
+        self._channels: dict[str, tuple[int, bagmeta.TopicInfo]] = {}
+        self._schemas: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, name="rci-recorder", daemon=True)
+        self._thread.start()
+        atexit.register(self.close)
+
+    # -- set-up -----------------------------------------------------------------------------
+    @staticmethod
+    def _slots(model: str | None):
+        if model is None:
+            return range(7)
+        from rci_driver.spec import load_spec
+
+        return load_spec(model).wire_slots
+
+    def add_topic(self, topic: str, type_name: str, qos_yaml: str | list = "") -> str:
+        """Declare a topic ('pkg/msg/Type'); `qos_yaml` is its offered QoS (bagmeta.QOS_*,
+        '' = reliable, volatile, keep_last 10). Returns the topic's full name. Raises
+        SchemaError for an unknown type, ValueError for a conflicting re-declaration."""
+        name = topic if topic.startswith("/") else "/" + topic
+        type_name = schema.normalize_type(type_name)
+        schema.schema_text(type_name)  # fail here, in the caller, when the type is unknown
+        qos = bagmeta.qos_yaml(qos_yaml) if isinstance(qos_yaml, list) else (
+            qos_yaml.strip() or bagmeta.QOS_DEFAULT)
+        bagmeta.parse_qos(qos)
+        with self._lock:
+            known = self._topics.get(name)
+            if known is not None:
+                if known[0] != type_name:
+                    raise ValueError(f"topic {name} was added as {known[0]}, not {type_name}")
+                return name
+            self._topics[name] = (type_name, qos)
+            self._queue.append(("topic", name, type_name, qos))
+        return name
+
+    # -- writing (any thread; never blocks) ----------------------------------------------------
+    def _put(self, item: tuple, count: int) -> bool:
+        with self._lock:
+            if self._closing or self.error is not None or \
+                    self._pending + count > self.queue_limit:
+                self.dropped += count
+                return False
+            self._pending += count
+            self._queue.append(item)
+        return True
+
+    def write(self, topic: str, msg, t_ns: int | None = None) -> bool:
+        """Queue one message: an rclpy message (serialized here) or its CDR bytes. A topic not
+        added yet is added with the message's type (bytes need add_topic first). False when the
+        queue was full (the message is dropped and counted)."""
+        name = topic if topic.startswith("/") else "/" + topic
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            if name not in self._topics:
+                raise ValueError(f"topic {name}: call add_topic() before writing bytes to it")
+            data = bytes(msg)
+        else:
+            if name not in self._topics:
+                self.add_topic(name, schema.type_name_of(msg))
+            data = cdrsize.serialize(msg)
+        return self._put(("msg", name, time.time_ns() if t_ns is None else int(t_ns), data), 1)
+
+    def write_loop_records(self, records: np.ndarray, lost: int = 0) -> bool:
+        """Queue a batch of the real-time loop's LOG_DTYPE records (as RealtimeProcess.read_log
+        returns them; copied here) for /rci/loop; `lost` = records the ring overwrote unread."""
+        self.ring_lost += int(lost)
+        if len(records) == 0:
+            return True
+        if LOOP_TOPIC not in self._topics:
+            self.add_topic(LOOP_TOPIC, LOOP_TYPE, bagmeta.QOS_SENSOR)
+        return self._put(("loop", np.array(records, copy=True)), len(records))
+
+    def write_service(self, name: str, request_msg, response_msg, t_ns: int | None = None,
+                      service_type: str = "") -> bool:
+        """Queue one answered service call as an rci_msgs/ServiceCall on /rci/service_calls."""
+        from rci_msgs.msg import ServiceCall
+
+        t = time.time_ns() if t_ns is None else int(t_ns)
+        msg = ServiceCall(service=name, service_type=service_type or service_type_of(request_msg),
+                          request_yaml=one_line_yaml(request_msg),
+                          response_yaml=one_line_yaml(response_msg),
+                          success=bool(getattr(response_msg, "success", True)))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, 1_000_000_000)
+        if SERVICE_TOPIC not in self._topics:
+            self.add_topic(SERVICE_TOPIC, SERVICE_TYPE, qos_yaml=[bagmeta.qos_profile(depth=100)])
+        return self.write(SERVICE_TOPIC, msg, t)
+
+    def _write_document(self, topic: str, record: str, value: dict, t_ns: int | None) -> None:
+        from std_msgs.msg import String
+
+        plain = to_plain(value)
+        if topic not in self._topics:
+            self.add_topic(topic, STRING_TYPE, bagmeta.QOS_LATCHED)
+        with self._lock:  # never dropped: rare and needed to read the session
+            self._queue.append(("meta", record, {str(k): one_line_yaml(v)
+                                                 for k, v in plain.items()}))
+        self.write(topic, String(data=yaml.safe_dump(plain, sort_keys=False)), t_ns)
+
+    def write_parameters(self, params: dict, t_ns: int | None = None) -> None:
+        """The node's parameters: an MCAP metadata record `parameters` (one YAML value per
+        name) and a YAML std_msgs/String on /rci/parameters (latched QoS)."""
+        self._write_document(PARAMETERS_TOPIC, "parameters", dict(params), t_ns)
+
+    def write_robot_model(self, spec, t_ns: int | None = None) -> None:
+        """The arm's RobotSpec (or a dict of it): metadata record `robot_model` and YAML on
+        /rci/robot_model. Sets the loop records' joint count when `wire_slots` is in it."""
+        plain = to_plain(spec)
+        if not isinstance(plain, dict):
+            raise TypeError(f"write_robot_model takes a RobotSpec or a dict, not {type(spec)}")
+        if "wire_slots" in plain:
+            with self._lock:
+                self._queue.append(("slots", list(plain["wire_slots"])))
+        if plain.get("model"):
+            self.model = str(plain["model"])
+        self._write_document(ROBOT_MODEL_TOPIC, "robot_model", plain, t_ns)
+
+    def write_log(self, level: int, text: str, name: str = "rci_driver",
+                  t_ns: int | None = None) -> bool:
+        """One rcl_interfaces/Log on /rosout (level: 10 debug, 20 info, 30 warn, 40 error)."""
+        from rcl_interfaces.msg import Log
+
+        t = time.time_ns() if t_ns is None else int(t_ns)
+        msg = Log(level=int(level), name=name, msg=text)
+        msg.stamp.sec, msg.stamp.nanosec = divmod(t, 1_000_000_000)
+        if ROSOUT_TOPIC not in self._topics:
+            self.add_topic(ROSOUT_TOPIC, LOG_TYPE,
+                           [bagmeta.qos_profile(durability="transient_local", depth=1000)])
+        return self.write(ROSOUT_TOPIC, msg, t)
+
+    # -- the writer thread ------------------------------------------------------------------
+    def _channel(self, topic: str) -> int:
+        return self._channels[topic][0]
+
+    def _add_channel(self, topic: str, type_name: str, qos: str) -> None:
+        sid = self._schemas.get(type_name)
+        if sid is None:
+            sid = self._mcap.register_schema(type_name, "ros2msg",
+                                             schema.schema_text(type_name).encode())
+            self._schemas[type_name] = sid
+        digest = schema.type_hash(type_name)
+        meta = {"offered_qos_profiles": qos}
+        if digest:
+            meta["topic_type_hash"] = digest
+        cid = self._mcap.register_channel(topic, "cdr", sid, meta)
+        info = bagmeta.TopicInfo(topic, type_name, qos, digest)
+        self._info.topics.append(info)
+        self._channels[topic] = (cid, info)
+
+    def _add(self, topic: str, t_ns: int, data: bytes) -> None:
+        cid, info = self._channels[topic]
+        self._mcap.add_message(cid, t_ns, data, t_ns, info.count)
+        info.count += 1
+        self._info.add_time(t_ns)
+        self.written += 1
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "msg":
+            self._add(item[1], item[2], item[3])
+        elif kind == "loop":
+            times, messages = self._encoder.encode(item[1])
+            for t, data in zip(times.tolist(), messages, strict=True):
+                self._add(LOOP_TOPIC, t, data)
+        elif kind == "topic":
+            self._add_channel(item[1], item[2], item[3])
+        elif kind == "meta":
+            self._mcap.add_metadata(item[1], item[2])
+        elif kind == "slots":
+            if list(self._encoder.slots) != item[1]:
+                self._encoder = LoopCycleEncoder(item[1], self.frame_id)
+
+    def _drain(self) -> None:
+        while True:
+            with self._lock:
+                if not self._queue:
+                    return
+                item = self._queue.popleft()
+            try:
+                self._handle(item)
+            finally:
+                if item[0] in ("msg", "loop"):
+                    with self._lock:
+                        self._pending -= len(item[1]) if item[0] == "loop" else 1
+
+    def _flush(self) -> None:
+        self._mcap.flush()  # finishes the chunk in progress
+        if self.fsync:
+            os.fsync(self._file.fileno())
+
+    def _run(self) -> None:
+        t_cpu = time.thread_time()
+        next_flush = time.monotonic() + self.flush_interval
+        try:
+            while True:
+                self._wake.wait(min(0.05, self.flush_interval))
+                closing = self._closing
+                self._drain()
+                if time.monotonic() >= next_flush:
+                    self._flush()
+                    next_flush = time.monotonic() + self.flush_interval
+                self.writer_cpu = time.thread_time() - t_cpu
+                if closing:
+                    return
+        except BaseException as e:  # noqa: BLE001 - disk full etc.: stop writing, say why
+            self.error = e
+            with self._lock:
+                self.dropped += self._pending
+                self._pending = 0
+                self._queue.clear()
+            print(f"rci_driver recorder: writing {self.mcap_path} failed: "
+                  f"{type(e).__name__}: {e}", file=sys.stderr)
+
+    # -- end --------------------------------------------------------------------------------
+    @property
+    def queued(self) -> int:
+        """Messages waiting for the writer thread."""
+        return self._pending
+
+    def stats(self) -> dict:
+        return {"written": self.written, "dropped": self.dropped, "ring_lost": self.ring_lost,
+                "queued": self._pending, "writer_cpu_s": self.writer_cpu,
+                "bytes": self.mcap_path.stat().st_size if self.mcap_path.exists() else 0}
+
+    def close(self) -> Path:
+        """Write what is queued, the counters and the indexes; metadata.yaml beside the file.
+        Returns the bag folder. Safe to call twice (and called at exit)."""
+        with self._lock:
+            if self._closed:
+                return self.path
+            self._closing = True
+        self._wake.set()
+        self._thread.join()
+        atexit.unregister(self.close)
+        self._closed = True
+        if self.error is None:
+            counters = {"dropped": str(self.dropped), "ring_lost": str(self.ring_lost),
+                        "written": str(self.written), "queue_limit": str(self.queue_limit)}
+            self._info.custom = {f"rci_recorder.{k}": v for k, v in counters.items()}
+            if self.model:
+                self._info.custom["rci_recorder.model"] = self.model
+            self._mcap.add_metadata(RECORDER_METADATA, counters)
+            self._mcap.add_metadata("rosbag2", {"serialized_metadata": self._info.serialized()})
+            self._mcap.finish()
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+        self._file.close()
+        if self.error is None:
+            self._info.write_yaml(self.path)
+        return self.path
+
+    def close_on_signals(self, signals=(signal.SIGINT, signal.SIGTERM)) -> None:
+        """For scripts (call from the main thread): SIGINT/SIGTERM close the bag first, then do
+        what they did before (KeyboardInterrupt, or exit with 128 + the signal number). A ROS
+        node closes the recorder on its own shutdown path instead."""
+        for sig in signals:
+            previous = signal.getsignal(sig)
+
+            def handler(signum, frame, previous=previous):
+                self.close()
+                if callable(previous):
+                    previous(signum, frame)
+                elif signum == signal.SIGINT:
+                    raise KeyboardInterrupt
+                else:
+                    raise SystemExit(128 + signum)
+
+            signal.signal(sig, handler)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,218 @@
+"""replay: recorded topics published to a subscriber in another process with their recorded
+order and timing; Ctrl-C; and --into-sim, which re-drives a fresh simulator with a recorded
+control run and compares the joints.
+
+The subscriber is a separate rclpy process on this session's loopback DDS profile (conftest).
+The duration check is the issue's ±5 % of the played span; timing statistics live in bench/.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from rci_driver import wire
+from rci_driver.recording import Recorder
+from rci_driver.recording.intosim import DEFAULT_TOLERANCE, replay_into_sim
+
+SPAN_NS = 2_000_000_000
+CHATTER_PERIOD = 10_000_000  # 100 Hz
+JOINT_PERIOD = 4_000_000  # 250 Hz
+
+SUBSCRIBER = textwrap.dedent("""
+    import json, sys, time
+    import rclpy
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    expected, timeout = int(sys.argv[1]), float(sys.argv[2])
+    rclpy.init()
+    node = rclpy.create_node("replay_listener")
+    got = []
+    qos = QoSProfile(depth=1000)
+    node.create_subscription(String, "/chatter",
+                             lambda m: got.append(("/chatter", m.data, time.monotonic())), qos)
+    node.create_subscription(JointState, "/joint_states",
+                             lambda m: got.append(("/joint_states", m.header.frame_id,
+                                                   time.monotonic())), qos)
+    print("ready", flush=True)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and len(got) < expected:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    end = time.monotonic() + 0.3  # anything extra would show up here
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print(json.dumps(got), flush=True)
+""")
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    """2 s of /chatter at 100 Hz and /joint_states at 250 Hz; each carries its index in the
+    bag's time order (String data, JointState frame_id)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    t0 = 1_700_000_000_000_000_000
+    events = [(t, "/chatter") for t in range(0, SPAN_NS, CHATTER_PERIOD)]
+    events += [(t, "/joint_states") for t in range(0, SPAN_NS, JOINT_PERIOD)]
+    events.sort()
+    rec = Recorder(tmp_path_factory.mktemp("replay"), "replay", fsync=False)
+    for k, (t, topic) in enumerate(events):
+        if topic == "/chatter":
+            rec.write(topic, String(data=str(k)), t0 + t)
+        else:
+            m = JointState(name=["j1"], position=[k * 1e-3])
+            m.header.frame_id = str(k)
+            rec.write(topic, m, t0 + t)
+    path = rec.close()
+    return path, events
+
+
+def run_replay(bag_path, expected: int, *args: str) -> list:
+    listener = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(expected), "30"],
+                                stdout=subprocess.PIPE, text=True)
+    try:
+        assert listener.stdout.readline().strip() == "ready"
+        replay = subprocess.run(
+            [sys.executable, "-m", "rci_driver.recording.replay", str(bag_path),
+             "--wait-subscribers", "15", "--delay", "0.3", *args],
+            capture_output=True, text=True, timeout=60)
+        assert replay.returncode == 0, replay.stderr
+        out, _ = listener.communicate(timeout=40)
+    finally:
+        listener.kill()
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def check_order_and_span(got: list, events: list, selected: list[int], rate: float) -> None:
+    by_topic: dict[str, list[int]] = {}
+    for topic, index, _t in got:
+        by_topic.setdefault(topic, []).append(int(index))
+    for topic, indices in by_topic.items():
+        want = [k for k in selected if events[k][1] == topic]
+        assert indices == want, f"{topic}: received out of order or incomplete"
+    assert sorted(int(i) for _t, i, _w in got) == selected
+    played = (events[selected[-1]][0] - events[selected[0]][0]) * 1e-9 / rate
+    received = max(w for *_x, w in got) - min(w for *_x, w in got)
+    assert abs(received - played) <= 0.05 * played, (received, played)
+
+
+def test_replay_publishes_in_order_at_the_recorded_rate(bag):
+    path, events = bag
+    got = run_replay(path, len(events), "--quiet")
+    check_order_and_span(got, events, list(range(len(events))), rate=1.0)
+
+
+def test_replay_topic_filter_start_and_rate(bag):
+    path, events = bag
+    selected = [k for k, (t, topic) in enumerate(events)
+                if topic == "/joint_states" and t >= 1_000_000_000]
+    got = run_replay(path, len(selected), "--topics", "/joint_states", "--start", "1.0",
+                     "--rate", "2")
+    assert {topic for topic, _i, _t in got} == {"/joint_states"}
+    check_order_and_span(got, events, selected, rate=2.0)
+
+
+def test_replay_plays_a_bag_another_tool_wrote(tmp_path):
+    """A rosbag2-layout MCAP bag written by rosbags (not by us): same order and timing."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    String = store.types["std_msgs/msg/String"]
+    events = [(k * 20_000_000, "/chatter") for k in range(50)]  # 1 s at 50 Hz
+    with Writer(tmp_path / "other", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        for k, (t, _topic) in enumerate(events):
+            w.write(conn, 1_700_000_000_000_000_000 + t,
+                    store.serialize_cdr(String(data=str(k)), "std_msgs/msg/String"))
+    got = run_replay(tmp_path / "other", len(events), "--quiet")
+    check_order_and_span(got, events, list(range(len(events))), rate=1.0)
+
+
+def test_ctrl_c_stops_cleanly(bag):
+    path, _events = bag
+    proc = subprocess.Popen([sys.executable, "-m", "rci_driver.recording.replay", str(path),
+                             "--loop"], stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)
+        assert proc.poll() is None, "replay --loop ended by itself"
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "stopped" in err and "msgs" in err  # the progress line was drawn
+
+
+def record_control_run(folder, model: str):
+    """A real session: the real-time process runs two move_joints against the simulator and
+    the ring is drained into a Recorder, as the node does."""
+    from rci_driver.node.status import StatusReader
+    from rci_driver.robot import Robot
+    from rci_driver.rtprocess import RealtimeProcess
+    from rci_driver.sim import SimProcess
+    from rci_driver.spec import load_spec
+
+    spec = load_spec(model)
+    rec = Recorder(folder, "control", model=model)
+    rec.write_robot_model(spec)
+    with SimProcess(model, extra_args=("--motors-on",)) as sim:
+        rtp = RealtimeProcess(model, sim.address, sim.port, sim.client_address,
+                              sim.client_port, priority=40)
+        rtp.start()
+        robot = Robot(sim.address, sim.port, model=model, state_source=StatusReader(rtp).state)
+        tail = 0
+        try:
+            q0 = robot.read_state().q.copy()
+            goal = np.clip(q0 + 0.4 * np.sign(np.arange(spec.n) % 2 - 0.5), spec.q_min,
+                           spec.q_max)
+            for target in (goal, q0):
+                robot.start_move(wire.ControllerMode.JOINT_POSITION,
+                                 wire.StartMotionMode.JOINT_POSITION)
+                rtp.run_controller("rci_driver.controllers.move:MoveJoints",
+                                   {"goal": list(target), "speed_factor": 0.5})
+                events = []
+                deadline = time.monotonic() + 20
+                while not events and time.monotonic() < deadline:
+                    events = [e for e in rtp.events(0.02) if e[0] in ("finished", "failed")]
+                    records, tail, lost = rtp.read_log(tail)
+                    rec.write_loop_records(records, lost)
+                assert events and events[0][0] == "finished", events
+                robot.stop_move()
+                time.sleep(0.2)
+                records, tail, lost = rtp.read_log(tail)
+                rec.write_loop_records(records, lost)
+        finally:
+            robot.close()
+            rtp.close()
+    return rec.close(), goal
+
+
+def test_into_sim_reproduces_a_recorded_motion(tmp_path):
+    from rci_driver.recording import bagread
+
+    model = "xMatePro7"
+    path, goal = record_control_run(tmp_path, model)
+    cycles = bagread.loop_cycles(path)
+    sent = cycles["command_sent"]
+    assert sent.sum() > 500
+    # the recording itself: commanded and measured agree at rest, the goal was reached
+    reached = np.abs(cycles["q"] - goal).max(axis=1) < 2e-3
+    assert reached.any()
+    result = replay_into_sim(path)
+    assert result.motions == 2 and not result.skipped and not result.errors
+    assert result.cycles >= 0.95 * sent.sum()
+    assert result.max_error <= DEFAULT_TOLERANCE, result.text()
+    # a real comparison: the joints travelled far more than the tolerance
+    moved = np.abs(np.diff(cycles["q"], axis=0)).sum()
+    assert moved > 1.0
