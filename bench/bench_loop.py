@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "test"))
 
 from rci_driver import control, wire  # noqa: E402
+from rci_driver.errors import RciError  # noqa: E402
 from rci_driver.loop import MotionFinished  # noqa: E402
 from rci_driver.robot import Robot  # noqa: E402
 from rci_driver.rt import gc_paused, make_normal, make_realtime  # noqa: E402
@@ -91,7 +92,11 @@ def run_driver(robot: Robot, seconds: float, priority: int) -> np.ndarray:
         return MotionFinished(q0) if k[0] >= total else q
 
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
-    control.control(robot, wave, priority=priority)
+    try:
+        control.control(robot, wave, priority=priority)
+    except RciError as e:  # report what the run achieved until the controller stopped it
+        print(f"       run stopped after {k[0]} cycles: {e}")
+        robot.automatic_error_recovery()
     s = robot.last_loop.stats
     return s.response_ns[: min(s.count, len(s.response_ns))].copy()
 

@@ -10,7 +10,7 @@
    session (the caller's serialize + enqueue, and the writer thread), the bag's bytes per
    second and that extrapolated to an hour.
 
-    .venv/bin/python bench/bench_recorder.py [--session-seconds 20]
+    .venv/bin/python bench/bench_recorder.py [--session-seconds 20] [--no-joint-states]
 """
 
 from __future__ import annotations
@@ -99,15 +99,15 @@ def throughput(folder: Path) -> None:
           f"to disk, {n * len(data) / dt / MB:.1f} MB/s CDR")
 
 
-def session(folder: Path, seconds: float, model: str = "xMatePro7") -> None:
-    from rci_msgs.msg import RobotState
-
+def session(folder: Path, seconds: float, model: str = "xMatePro7",
+            joint_states: bool = True) -> None:
     from rci_driver.node.convert import RobotStateFiller
     from rci_driver.node.status import StatusReader
     from rci_driver.robot import Robot
     from rci_driver.rtprocess import RealtimeProcess
     from rci_driver.sim import SimProcess
     from rci_driver.spec import load_spec
+    from rci_msgs.msg import RobotState
 
     print(f"== a {seconds:.0f} s session at 1 kHz against the simulator ({model}) ==")
     spec = load_spec(model)
@@ -158,7 +158,8 @@ def session(folder: Path, seconds: float, model: str = "xMatePro7") -> None:
                 if count % 10 == 0:
                     filler.fill(rs, rec_i["state"], True, 0, True)
                 c0 = time.thread_time()
-                rec.write("/joint_states", js, t_ns)
+                if joint_states:
+                    rec.write("/joint_states", js, t_ns)
                 if count % 10 == 0:
                     rec.write("/robot_state", rs, t_ns)
                 caller_cpu += time.thread_time() - c0
@@ -185,6 +186,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--session-seconds", type=float, default=20.0)
     p.add_argument("--skip-session", action="store_true")
+    p.add_argument("--no-joint-states", action="store_true",
+                   help="session without /joint_states (the loop records hold q, dq, tau)")
     a = p.parse_args()
     import os
 
@@ -192,7 +195,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         throughput(Path(d))
         if not a.skip_session:
-            session(Path(d), a.session_seconds)
+            session(Path(d), a.session_seconds, joint_states=not a.no_joint_states)
 
 
 if __name__ == "__main__":

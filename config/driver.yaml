@@ -91,7 +91,8 @@ rci_driver:
 
     # ---- recording (written by the recorder; declared here so one file configures all) ------
     recording:
-      enabled: false                 # write an MCAP bag of the node's topics and the loop's log
+      enabled: true                  # write an MCAP bag per session: every loop cycle (state,
+                                     # command, response time), parameters, robot model
       folder: "recordings"           # relative to the working directory
 
     # ---- real-time loop (runs in a child process of its own) -------------------------------

@@ -112,7 +112,7 @@ class NodeUnderTest:
         sim = self.sim
         params = {"robot_address": sim.address, "robot_port": sim.port,
                   "local_address": sim.client_address, "local_port": sim.client_port,
-                  "robot_model": self.model, **self.params}
+                  "robot_model": self.model, "recording.enabled": False, **self.params}
         env = ros_env(domain=self.domain)
         paths = [str(REPO)]
         if self.plugins:

@@ -161,6 +161,19 @@ def test_loop_cycles_are_the_records(session):
     np.testing.assert_array_equal(cols["q"], records["state"]["q"][:, slots])
 
 
+def test_loop_cycles_read_in_blocks_and_strided(session, monkeypatch):
+    """Long bags are read in blocks, joint columns every k-th cycle, events at every cycle."""
+    from rci_driver.recording import bagread
+
+    monkeypatch.setattr(bagread, "BLOCK", 400)
+    records, slots = session["records"], load_spec(MODEL).wire_slots
+    cols = bagread.loop_cycles(session["path"], stride=7)
+    np.testing.assert_array_equal(cols["index"], np.arange(0, len(records), 7))
+    np.testing.assert_array_equal(cols["q"], records["state"]["q"][::7][:, slots])
+    np.testing.assert_array_equal(cols["response_ns"], records["response_ns"])
+    np.testing.assert_array_equal(cols["errors"], records["state"]["errors"].astype(bool))
+
+
 def loopcycle_columns(path):
     from rci_driver.recording import bagread
 
@@ -331,6 +344,10 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     assert max(times) >= t_kill - 1.5e9
     assert set(topics) == {"/chatter", "/rci/loop"} and min(topics.values()) > 500
     assert bagmeta.read_yaml(result.bag)["message_count"] == result.messages
+    from rci_driver.recording.recover import main  # the command line does the same
+
+    assert main([bag, "--out", str(tmp_path / "cli")]) == 0
+    assert bagmeta.read_yaml(tmp_path / "cli")["message_count"] == result.messages
 
 
 def test_sigterm_closes_the_bag(tmp_path):

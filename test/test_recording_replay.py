@@ -114,11 +114,11 @@ def test_replay_publishes_in_order_at_the_recorded_rate(bag):
 def test_replay_topic_filter_start_and_rate(bag):
     path, events = bag
     selected = [k for k, (t, topic) in enumerate(events)
-                if topic == "/joint_states" and t >= 1_000_000_000]
-    got = run_replay(path, len(selected), "--topics", "/joint_states", "--start", "1.0",
-                     "--rate", "2")
+                if topic == "/joint_states" and t >= 500_000_000]
+    got = run_replay(path, len(selected), "--topics", "/joint_states", "--start", "0.5",
+                     "--rate", "1.5")
     assert {topic for topic, _i, _t in got} == {"/joint_states"}
-    check_order_and_span(got, events, selected, rate=2.0)
+    check_order_and_span(got, events, selected, rate=1.5)
 
 
 def test_replay_plays_a_bag_another_tool_wrote(tmp_path):

@@ -148,6 +148,8 @@ class Driver:
         self._io_thread = threading.Thread(target=self._io_loop, name="rci-io", daemon=True)
         self._poll_status()
         self.publish_controller_state()
+        self.recorder = self._start_recorder()
+        self.publisher.recorder = self.recorder
         self.publisher.start()
         self._io_thread.start()
         name = self.cfg["controller"]
@@ -289,6 +291,20 @@ class Driver:
         p.pub["link_statistics"].publish(diagnostics.link_statistics(ls, inp))
         self.publish_controller_state()
 
+    def _start_recorder(self):
+        """One bag per session (recording.folder/<timestamp>_rci_driver/): the loop's every
+        cycle (state, command, response time), the parameters and the robot model."""
+        if not self.cfg["recording.enabled"]:
+            return None
+        from rci_driver.recording import Recorder
+
+        rec = Recorder(self.cfg["recording.folder"], session_name="rci_driver",
+                       model=self.spec.model, frame_id=self.cfg["base_frame"])
+        rec.write_parameters({k: v for k, v in self.cfg.items()})
+        rec.write_robot_model(self.spec)
+        self.log.info(f"recording to {rec.path}")
+        return rec
+
     # -- shutdown -------------------------------------------------------------------------------
     def close(self) -> None:
         self._closed.set()
@@ -299,6 +315,12 @@ class Driver:
                     obj.close()
                 except Exception as e:  # noqa: BLE001 - close the rest anyway
                     self.log.error(f"closing {part}: {e}")
+        recorder = getattr(self, "recorder", None)
+        if recorder is not None:
+            try:
+                self.log.info(f"recording closed: {recorder.close()}")
+            except Exception as e:  # noqa: BLE001 - the bag keeps what was written
+                self.log.error(f"closing the recording: {e}")
         if self.rtp is not None:
             self.rtp.close()
         if self.robot is not None:

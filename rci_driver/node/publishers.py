@@ -39,6 +39,7 @@ class StatePublisher:
                  on_error_onset: Callable[[], None]) -> None:
         self.node = node
         self.rtp = rtp
+        self.recorder = None  # recording.Recorder: gets every loop record this thread drains
         self.model = model
         self.frames = frames
         self.rates = rates  # shared dict, changed by parameter callbacks
@@ -104,7 +105,9 @@ class StatePublisher:
                 if not self._guard("diagnostics", self.diagnostics_cb):
                     return
             periods = self._periods()
-            records, tail, _lost = self.rtp.read_log(tail, BATCH)
+            records, tail, lost = self.rtp.read_log(tail, BATCH)
+            if self.recorder is not None and (len(records) or lost):
+                self.recorder.write_loop_records(records, lost)  # queued; never blocks
             if len(records):
                 last_record = now
                 last_state = records["state"][-1].copy()

@@ -13,10 +13,10 @@ from . import loopcycle
 
 LOOP_TYPE = "rci_msgs/msg/LoopCycle"
 ROBOT_STATE_TYPE = "rci_msgs/msg/RobotState"
-COLUMNS = ("q", "q_c", "dq_m", "tau_m", "tau_c", "tau_ext_in_base", "pose_m", "pose_c",
-           "errors")
-SCALARS = ("message_id", "command_sent", "response_ns", "control_command_success_rate",
-           "robot_mode", "controller_mode", "motion_generator_mode")
+HEAVY = ("q", "q_c", "dq_m", "tau_m", "tau_c", "tau_ext_in_base", "pose_m", "pose_c")
+LIGHT = ("message_id", "command_sent", "response_ns", "control_command_success_rate",
+         "robot_mode", "controller_mode", "motion_generator_mode", "errors")
+BLOCK = 50_000  # messages decoded at a time (bounded memory on hour-long bags)
 
 
 def open_reader(bag):
@@ -36,33 +36,53 @@ def raw_messages(reader, msgtype: str | None = None, topic: str | None = None):
     return [(t, bytes(raw)) for _c, t, raw in reader.messages(connections=conns)]
 
 
-def _columns_from_messages(msgs: list) -> dict[str, np.ndarray]:
-    out: dict[str, np.ndarray] = {}
-    for name in COLUMNS:
-        out[name] = np.array([np.asarray(getattr(m, name)) for m in msgs], dtype=float)
-    for name in SCALARS:
-        out[name] = np.array([getattr(m, name) for m in msgs])
+def loop_cycle_count(bag) -> int:
+    with open_reader(bag) as reader:
+        return sum(c.msgcount for c in reader.connections if c.msgtype == LOOP_TYPE)
+
+
+def _block(reader, raw: list[bytes], first: int, stride: int) -> dict[str, np.ndarray]:
+    arr = loopcycle.decode(raw)
+    if arr is not None:
+        def get(name):
+            return arr[name]
+    else:  # another layout (joint count or frame changed): the general, slower path
+        msgs = [reader.deserialize(r, LOOP_TYPE) for r in raw]
+
+        def get(name):
+            return np.array([np.asarray(getattr(m, name)) for m in msgs])
+    keep = np.flatnonzero((first + np.arange(len(raw))) % stride == 0)
+    out = {name: np.array(get(name)) for name in LIGHT}
+    for name in HEAVY:
+        out[name] = np.array(get(name), dtype=float)[keep]
+    out["index"] = first + keep
     return out
 
 
-def loop_cycles(bag) -> dict[str, np.ndarray] | None:
-    """The /rci/loop cycles (rci_msgs/LoopCycle) as columns: t (s since the epoch), q, q_c, ...
-    (n columns each), errors (bool), response_ns, ...; None when the bag has none."""
+def loop_cycles(bag, stride: int = 1) -> dict[str, np.ndarray] | None:
+    """The /rci/loop cycles (rci_msgs/LoopCycle) as columns, or None when the bag has none.
+
+    Every cycle: t (s since the epoch), message_id, command_sent, response_ns, errors (bool),
+    the modes and the success rate. Every `stride`-th cycle (rows `index` of those): q, q_c,
+    dq_m, tau_m, tau_c, tau_ext_in_base (n or 6 columns), pose_m, pose_c (16)."""
+    parts, times = [], []
     with open_reader(bag) as reader:
-        raw = raw_messages(reader, LOOP_TYPE)
-        if not raw:
+        conns = [c for c in reader.connections if c.msgtype == LOOP_TYPE]
+        if not conns:
             return None
-        arr = loopcycle.decode([r for _t, r in raw])
-        if arr is not None:
-            cols = {name: np.array(arr[name], dtype=float) for name in COLUMNS if
-                    name in arr.dtype.names}
-            for name in SCALARS:
-                cols[name] = np.array(arr[name])
-        else:  # another layout (joint count or frame changed): the general path
-            cols = _columns_from_messages([reader.deserialize(r, LOOP_TYPE) for _t, r in raw])
+        raw: list[bytes] = []
+        for _c, t, r in reader.messages(connections=conns):
+            raw.append(bytes(r))
+            times.append(t)
+            if len(raw) == BLOCK:
+                parts.append(_block(reader, raw, len(times) - len(raw), stride))
+                raw = []
+        if raw:
+            parts.append(_block(reader, raw, len(times) - len(raw), stride))
+    cols = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     cols["errors"] = cols["errors"].astype(bool)
     cols["command_sent"] = cols["command_sent"].astype(bool)
-    cols["t"] = np.array([t for t, _r in raw], dtype=np.int64) * 1e-9
+    cols["t"] = np.array(times, dtype=np.int64) * 1e-9
     return cols
 
 
@@ -86,6 +106,7 @@ def robot_states(bag) -> dict[str, np.ndarray] | None:
     cols["command_sent"] = cols["robot_mode"] == 2  # MOVE: a motion was being commanded
     cols["response_ns"] = np.full(len(msgs), -1, dtype=np.int64)
     cols["t"] = np.array([t for t, _r in raw], dtype=np.int64) * 1e-9
+    cols["index"] = np.arange(len(msgs))
     return cols
 
 

@@ -93,7 +93,7 @@ class LoopCycleEncoder:
         t["frame_id"] = np.void(frame)
         for name in SEQUENCES:
             t[name + "_len"] = self.n
-        self._template = t
+        self._template = t.tobytes()
 
     @property
     def size(self) -> int:
@@ -102,8 +102,8 @@ class LoopCycleEncoder:
 
     def encode_array(self, records: np.ndarray) -> np.ndarray:
         """A batch of LOG_DTYPE records -> an array of `dtype` (one row per message)."""
-        out = np.empty(len(records), self.dtype)
-        out[...] = self._template
+        # (filling from bytes: numpy copies records of a nested dtype field by field, slowly)
+        out = np.frombuffer(bytearray(self._template * len(records)), self.dtype)
         t_ns = log_times(records)
         out["sec"] = t_ns // 1_000_000_000
         out["nanosec"] = t_ns % 1_000_000_000

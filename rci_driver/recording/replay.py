@@ -21,6 +21,7 @@ from pathlib import Path
 from . import bagread
 
 INTERRUPTED = 130
+VOLATILE_DEPTH = 100  # publisher history for volatile topics (the recorded depth may be 5 or 10)
 
 
 def message_class(msgtype: str):
@@ -43,9 +44,12 @@ def qos_of(connection):
     best_effort = any(x.reliability.name == "BEST_EFFORT" for x in profiles)
     latched = all(x.durability.name == "TRANSIENT_LOCAL" for x in profiles)
     keep_all = p.history.name == "KEEP_ALL"
+    depth = max(1, int(p.depth or 10))
+    if not latched:  # a deeper send queue only spares a slow reliable subscriber losses
+        depth = max(depth, VOLATILE_DEPTH)
     return QoSProfile(
         history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
-        depth=max(1, int(p.depth or 10)),
+        depth=depth,
         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -94,6 +98,16 @@ def _wait_for_subscribers(publishers: dict, timeout: float) -> None:
         if all(p.get_subscription_count() > 0 for p in publishers.values()):
             return
         time.sleep(0.05)
+
+
+def _flush(publishers: dict, timeout: float = 2.0) -> None:
+    """Let reliable subscribers receive the last messages before the publishers go away."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    for p in publishers.values():
+        left = max(0.0, deadline - time.monotonic())
+        p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
 def play(bag, rate: float = 1.0, topics: list[str] | None = None, start: float = 0.0,
@@ -145,6 +159,7 @@ def play(bag, rate: float = 1.0, topics: list[str] | None = None, start: float =
                 bar.update(bar.total, published, force=True)
                 if not loop:
                     break
+            _flush(publishers)
     finally:
         if bar is not None:
             bar.end()

@@ -24,6 +24,7 @@ from . import bagmeta, bagread
 from .writer import ROSOUT_TOPIC
 
 MAX_POINTS = 20_000  # per plotted line; longer series are strided (events use every cycle)
+MAX_CYCLES = 200_000  # joint/torque/wrench columns read from longer bags: every k-th cycle
 LOG_ERROR = 40
 
 
@@ -83,8 +84,10 @@ def build(bag, out=None) -> Report:
     import matplotlib.pyplot as plt
 
     bag = Path(bag)
-    cycles = bagread.loop_cycles(bag)
-    source = "/rci/loop"
+    stride = max(1, -(-bagread.loop_cycle_count(bag) // MAX_CYCLES))
+    cycles = bagread.loop_cycles(bag, stride)
+    source = "/rci/loop" + (f" (every {stride}th cycle for joints, torques and wrench)"
+                            if stride > 1 else "")
     if cycles is None:
         cycles, source = bagread.robot_states(bag), "robot_state"
     if cycles is None or not len(cycles["t"]):
@@ -109,9 +112,11 @@ def build(bag, out=None) -> Report:
         if topic == ROSOUT_TOPIC and m.level >= LOG_ERROR:
             rep.events.append(Event(ts * 1e-9 - t0, "log", f"[{m.name}] {m.msg}"))
     rep.events.sort(key=lambda e: e.t)
-    k = _stride(len(t))
-    ts = t[::k]
-    q, qc = cycles["q"][::k], np.where(sent[:, None], cycles["q_c"], np.nan)[::k]
+    idx = cycles["index"]  # the cycles the joint columns hold
+    sent_h = sent[idx]
+    k = _stride(len(idx))
+    ts = t[idx][::k]
+    q, qc = cycles["q"][::k], np.where(sent_h[:, None], cycles["q_c"], np.nan)[::k]
 
     fig, axes = plt.subplots(n, 1, figsize=(11, 1.6 * n + 1), sharex=True, squeeze=False)
     for j in range(n):
@@ -126,7 +131,7 @@ def build(bag, out=None) -> Report:
     _save(fig, folder / "joints.png", rep.images)
     plt.close(fig)
 
-    err = np.where(sent[:, None], cycles["q_c"] - cycles["q"], np.nan)
+    err = np.where(sent_h[:, None], cycles["q_c"] - cycles["q"], np.nan)
     fig, ax = plt.subplots(figsize=(11, 4))
     for j in range(n):
         ax.plot(ts, 1e3 * err[::k, j], lw=0.8, label=f"j{j + 1}")
@@ -138,7 +143,7 @@ def build(bag, out=None) -> Report:
     _save(fig, folder / "tracking_error.png", rep.images)
     plt.close(fig)
 
-    tau_c = np.where(sent[:, None], cycles["tau_c"], np.nan)
+    tau_c = np.where(sent_h[:, None], cycles["tau_c"], np.nan)
     fig, axes = plt.subplots(n, 1, figsize=(11, 1.6 * n + 1), sharex=True, squeeze=False)
     for j in range(n):
         ax = axes[j, 0]
@@ -171,7 +176,8 @@ def build(bag, out=None) -> Report:
     resp = cycles["response_ns"].astype(float)
     answered = resp >= 0
     fig, (ar, at) = plt.subplots(2, 1, figsize=(11, 5), sharex=True)
-    ar.plot(ts, cycles["control_command_success_rate"][::k], lw=1.0)
+    kl = _stride(len(t))
+    ar.plot(t[::kl], cycles["control_command_success_rate"][::kl], lw=1.0)
     ar.set_ylabel("success rate")
     ar.set_ylim(-0.05, 1.05)
     ar.set_title("Controller's command success rate and the loop's response time")
@@ -212,7 +218,7 @@ def build(bag, out=None) -> Report:
         "model": bagread.recorded_model(bag) or "?",
         "duration (s)": f"{t[-1]:.3f}", "cycles": len(t), "commanded cycles": int(sent.sum()),
         "largest tracking error (mrad)": (f"{1e3 * np.nanmax(np.abs(err)):.3f}"
-                                          if sent.any() else "-"),
+                                          if sent_h.any() else "-"),
         "service calls": len(calls),
         "dropped by the recorder": custom.get("rci_recorder.dropped", "?"),
         "lost in the ring": custom.get("rci_recorder.ring_lost", "?"),

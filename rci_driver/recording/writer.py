@@ -131,7 +131,7 @@ class Recorder:
         self._topics: dict[str, tuple[str, str]] = {}  # name -> (type, qos) as accepted
         self._encoder = LoopCycleEncoder(self._slots(model), frame_id)
         self._closing = False
-        self._closed = False
+        self._closed = threading.Event()
         self._wake = threading.Event()
         self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed by close()
         self._mcap = Writer(self._file, chunk_size=int(chunk_size),
@@ -207,7 +207,9 @@ class Recorder:
             return True
         if LOOP_TOPIC not in self._topics:
             self.add_topic(LOOP_TOPIC, LOOP_TYPE, bagmeta.QOS_SENSOR)
-        return self._put(("loop", np.array(records, copy=True)), len(records))
+        # a copy through bytes: np.array(copy=True) of this nested dtype is 30x slower
+        copy = np.frombuffer(records.tobytes(), records.dtype)
+        return self._put(("loop", copy), len(records))
 
     def write_service(self, name: str, request_msg, response_msg, t_ns: int | None = None,
                       service_type: str = "") -> bool:
@@ -362,15 +364,23 @@ class Recorder:
 
     def close(self) -> Path:
         """Write what is queued, the counters and the indexes; metadata.yaml beside the file.
-        Returns the bag folder. Safe to call twice (and called at exit)."""
+        Returns the bag folder. Safe to call again, from any thread (and called at exit)."""
         with self._lock:
-            if self._closed:
-                return self.path
+            first = not self._closing
             self._closing = True
+        if not first:
+            self._closed.wait()
+            return self.path
+        try:
+            self._finish()
+        finally:
+            self._closed.set()
+            atexit.unregister(self.close)
+        return self.path
+
+    def _finish(self) -> None:
         self._wake.set()
         self._thread.join()
-        atexit.unregister(self.close)
-        self._closed = True
         if self.error is None:
             counters = {"dropped": str(self.dropped), "ring_lost": str(self.ring_lost),
                         "written": str(self.written), "queue_limit": str(self.queue_limit)}
@@ -386,17 +396,17 @@ class Recorder:
         self._file.close()
         if self.error is None:
             self._info.write_yaml(self.path)
-        return self.path
 
     def close_on_signals(self, signals=(signal.SIGINT, signal.SIGTERM)) -> None:
-        """For scripts (call from the main thread): SIGINT/SIGTERM close the bag first, then do
-        what they did before (KeyboardInterrupt, or exit with 128 + the signal number). A ROS
-        node closes the recorder on its own shutdown path instead."""
+        """For scripts (call from the main thread): make SIGTERM exit like SIGINT does, by an
+        exception (SystemExit(128 + signal); SIGINT stays KeyboardInterrupt, or the handler that
+        was installed is called), so `with Recorder(...)` blocks and the exit hook close the
+        bag. Closing inside the handler itself could deadlock on a lock the interrupted code
+        holds. A ROS node closes the recorder on its own shutdown path instead."""
         for sig in signals:
             previous = signal.getsignal(sig)
 
             def handler(signum, frame, previous=previous):
-                self.close()
                 if callable(previous):
                     previous(signum, frame)
                 elif signum == signal.SIGINT:
