@@ -215,7 +215,31 @@ class _Usage:
         return float(g.max())
 
 
-class _Machine:
+class _FiniteDifferences:
+    """velocity/acceleration of the last commands sent, from a history `_hist` (rows: oldest
+    first), spaced `_k2`, `_k1` cycles of `_h` s, as the controller differentiates them."""
+
+    _hist: np.ndarray
+    _h: float
+    _k1: int
+    _k2: int
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Finite-difference velocity of the commands sent, as the controller computes it
+        (Cartesian: linear, then angular from the body-frame rotation increments)."""
+        return (self._hist[2] - self._hist[1]) / (self._k1 * self._h)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """Finite-difference acceleration of the commands sent."""
+        h, k1, k2 = self._h, self._k1, self._k2
+        v1 = (self._hist[2] - self._hist[1]) / (k1 * h)
+        v2 = (self._hist[1] - self._hist[0]) / (k2 * h)
+        return (v1 - v2) / ((k1 + k2) * h / 2.0)
+
+
+class _Machine(_FiniteDifferences):
     """The pass / merge / chase / hold machine (module docstring) on m coordinates.
 
     A subclass writes the target's coordinates into _xh[3] and the pass candidate into _hist[3],
@@ -269,20 +293,6 @@ class _Machine:
         else:
             self._K, self._E = _timing(self._h, k0, self._k1, self._k2)
             self._irregular = 0
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """Finite-difference velocity of the commands sent, as the controller computes it
-        (Cartesian: linear, then angular from the body-frame rotation increments)."""
-        return (self._hist[2] - self._hist[1]) / (self._k1 * self._h)
-
-    @property
-    def acceleration(self) -> np.ndarray:
-        """Finite-difference acceleration of the commands sent."""
-        h, k1, k2 = self._h, self._k1, self._k2
-        v1 = (self._hist[2] - self._hist[1]) / (k1 * h)
-        v2 = (self._hist[1] - self._hist[0]) / (k2 * h)
-        return (v1 - v2) / ((k1 + k2) * h / 2.0)
 
     def at_rest(self) -> bool:
         """True when the last three commands were the same (zero velocity and acceleration, to
@@ -765,7 +775,7 @@ def _minus_half_cross(d, w) -> list[float]:
             w[2] - 0.5 * (d[0] * w[1] - d[1] * w[0])]
 
 
-class TorqueShaper:
+class TorqueShaper(_FiniteDifferences):
     """Low-pass, clamp to tau_max*margin, rate-limit to dtau_max*margin per cycle.
 
     The torques are the ones sent (the robot adds gravity compensation itself), so hold()
@@ -795,20 +805,6 @@ class TorqueShaper:
     def torque(self) -> np.ndarray:
         """The last torque sent."""
         return self._tau.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """Finite-difference velocity of the commands sent, as the controller computes it
-        (Cartesian: linear, then angular from the body-frame rotation increments)."""
-        return (self._hist[2] - self._hist[1]) / (self._k1 * self._h)
-
-    @property
-    def acceleration(self) -> np.ndarray:
-        """Finite-difference acceleration of the commands sent."""
-        h, k1, k2 = self._h, self._k1, self._k2
-        v1 = (self._hist[2] - self._hist[1]) / (k1 * h)
-        v2 = (self._hist[1] - self._hist[0]) / (k2 * h)
-        return (v1 - v2) / ((k1 + k2) * h / 2.0)
 
     def at_rest(self) -> bool:
         """True once the torque sent is zero (hold() ramps it there)."""
