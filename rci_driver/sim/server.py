@@ -119,28 +119,25 @@ class SimServer:
             self._udp.setblocking(False)
             self._poll.register(self._udp.fileno(), _POLL_IN)  # polled, drained before TCP
             self._open_listener()
-            cl = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            cl.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            cl.bind((o.address, o.control_port))
-            cl.listen(8)
-            cl.setblocking(False)
-            self._control_listener = cl
-            self._register(cl, self._accept_control)
+            self._control_listener = self._listen(o.control_port, 8, self._accept_control)
         except OSError as e:
             self.close()
             raise OSError(e.errno, f"cannot bind the simulator's sockets on {o.address} (TCP "
                                    f"{o.port}, UDP {o.udp_port}, control {o.control_port}): "
                                    f"{e.strerror}") from None
 
-    def _open_listener(self) -> None:
-        o = self.options
+    def _listen(self, port: int, backlog: int, handler) -> socket.socket:
+        """A non-blocking TCP listener on the simulator's address, polled with `handler`."""
         ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        ls.bind((o.address, o.port))
-        ls.listen(4)
+        ls.bind((self.options.address, port))
+        ls.listen(backlog)
         ls.setblocking(False)
-        self._listener = ls
-        self._register(ls, self._accept_tcp)
+        self._register(ls, handler)
+        return ls
+
+    def _open_listener(self) -> None:
+        self._listener = self._listen(self.options.port, 4, self._accept_tcp)
 
     def _register(self, sock: socket.socket, handler) -> None:
         self._handlers[sock.fileno()] = handler
