@@ -19,3 +19,16 @@ os.environ.pop("ROS_LOCALHOST_ONLY", None)
 def ros_environment() -> dict[str, str]:
     """A copy of the environment for subprocesses (the DDS, domain and ament variables set)."""
     return dict(os.environ)
+
+
+@pytest.fixture
+def client(sim):
+    """A raw RCI client (test_sim_support.RawClient) on the module's `sim` fixture, with the
+    simulator reset and powered, answering at SCHED_FIFO 40."""
+    from test_sim_support import RawClient, realtime
+
+    sim.control.reset(motors_on=True)
+    c = RawClient(sim)
+    with realtime():
+        yield c
+    c.close()

@@ -26,14 +26,6 @@ def sim():
         yield s
 
 
-@pytest.fixture
-def client(sim):
-    sim.control.reset(motors_on=True)
-    c = RawClient(sim)
-    with realtime():
-        yield c
-    c.close()
-
 
 def start(client, ctrl=0, motion=1):
     assert client.status(C.START_MOVE, controller_mode=ctrl, motion_mode=motion) == 0
