@@ -42,6 +42,16 @@ _PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) stil
 _POLL_IN = select.POLLIN | select.POLLPRI | select.POLLERR | select.POLLHUP
 
 
+
+def _receive(conn: socket.socket) -> bytes | None:
+    """What a non-blocking stream socket has: None if nothing yet, b"" once it closed or failed."""
+    try:
+        return conn.recv(65536)
+    except BlockingIOError:
+        return None
+    except OSError:
+        return b""
+
 class Histogram:
     """Microsecond histogram with cheap percentiles (the cycle must not sort arrays)."""
 
@@ -195,12 +205,9 @@ class SimServer:
 
     def _serve_tcp(self, events: int) -> None:
         conn, robot = self._conn, self.robot
-        try:
-            data = conn.recv(65536)
-        except BlockingIOError:
+        data = _receive(conn)
+        if data is None:
             return
-        except OSError:
-            data = b""
         if not data:
             self.drop_tcp()
             return
@@ -266,12 +273,9 @@ class SimServer:
 
     def _serve_control(self, fd: int) -> None:
         conn, buf = self._control_conns[fd]
-        try:
-            data = conn.recv(65536)
-        except BlockingIOError:
+        data = _receive(conn)
+        if data is None:
             return
-        except OSError:
-            data = b""
         if not data:
             self._close_control(fd)
             return
