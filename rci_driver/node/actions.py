@@ -123,13 +123,13 @@ class Actions:
             elif not math.isnan(elbow):
                 raise ArgumentError("elbow", elbow, "-pi..pi rad, or NaN (free)",
                                     problem="is not finite")
+            psi = elbow if math.isfinite(elbow) else None
             state = d.state()
             try:
-                d.model().ik(T, state.q.copy(), psi=elbow if math.isfinite(elbow) else None)
+                d.model().ik(T, state.q.copy(), psi=psi)
             except IKError as e:
                 raise ArgumentError("target", "pose", "a reachable pose",
                                     detail=f"is not reachable: {e}") from None
-            psi = elbow if math.isfinite(elbow) else None
             sf = cartesian_move_speed(d.model(), state.q.copy(), T, sf, psi)  # joints in limits
             plan = CartesianMotionGenerator(spec, sf, T)
             plan.start(state.toolTobase_pos_m.copy())
