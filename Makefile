@@ -25,7 +25,7 @@ run: setup
 	$(PY) -m rci_driver.demo
 
 test: setup
-	$(PY) -m pytest -q --reruns 2 --reruns-delay 1 test
+	$(PY) -m pytest -q --reruns 2 --reruns-delay 1 -m "not slow" test
 
 # Stamps in the venv make a no-op setup take well under a second; each step reruns only when
 # its inputs change.
@@ -58,9 +58,11 @@ $(VENV_ABS)/.stamp-package: $(VENV_ABS)/.stamp-rci_msgs setup.py setup.cfg packa
 lint: setup
 	$(VENV_ABS)/bin/ruff check .
 
-# Long-running soak test (bench/soak.py, not part of `make test`).
+# Long-running soak (bench/soak.py, not part of `make test`): 30 min of motion with random faults,
+# then a table of faults, outcomes, recoveries and recorded vs sent states.
+# Shorter: make soak SOAK_ARGS="--minutes 3"
 soak: setup
-	@if [ -f bench/soak.py ]; then $(PY) bench/soak.py; \
+	@if [ -f bench/soak.py ]; then $(PY) bench/soak.py $(SOAK_ARGS); \
 	else echo "soak: bench/soak.py does not exist yet" >&2; exit 1; fi
 
 clean-venv:

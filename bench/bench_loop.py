@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "test"))
 
 from rci_driver import control, wire  # noqa: E402
 from rci_driver.errors import RciError  # noqa: E402
-from rci_driver.loop import MotionFinished  # noqa: E402
+from rci_driver.loop import LoopConfig, MotionFinished  # noqa: E402
 from rci_driver.robot import Robot  # noqa: E402
 from rci_driver.rt import gc_paused, make_normal, make_realtime  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
@@ -78,22 +78,24 @@ def run_baseline(robot: Robot, seconds: float, priority: int) -> np.ndarray:
     return out
 
 
-def run_driver(robot: Robot, seconds: float, priority: int) -> np.ndarray:
+def run_driver(robot: Robot, seconds: float, priority: int,
+               spin: float | None = None) -> np.ndarray:
     q0 = robot.read_state().q.copy()
     amp = np.full(robot.spec.n, 0.15)
     f = 0.25  # Hz: 0.24 rad/s peak, well inside every limit
-    total = int(seconds * 1000)
     k = [0]
+    clock = [0.0]
 
-    def wave(state, dt):
+    def wave(state, dt):  # a function of time (dt > one cycle after lost or skipped states)
         k[0] += 1
-        t = k[0] * 0.001
-        q = q0 + amp * (1 - np.cos(2 * np.pi * f * t))
-        return MotionFinished(q0) if k[0] >= total else q
+        clock[0] += dt
+        q = q0 + amp * (1 - np.cos(2 * np.pi * f * clock[0]))
+        return MotionFinished(q0) if clock[0] >= seconds else q
 
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
     try:
-        control.control(robot, wave, priority=priority)
+        config = LoopConfig() if spin is None else LoopConfig(spin=spin)
+        control.control(robot, wave, config=config, priority=priority)
     except RciError as e:  # report what the run achieved until the controller stopped it
         print(f"       run stopped after {k[0]} cycles: {e}")
         robot.automatic_error_recovery()
@@ -107,8 +109,11 @@ def main() -> None:
     ap.add_argument("--model", default="xMatePro7")
     ap.add_argument("--hog", action="store_true", help="also run with a busy process")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (0 = none)")
+    ap.add_argument("--spin-us", type=float, default=None,
+                    help="the loop's busy-wait before each state (default: LoopConfig's)")
     args = ap.parse_args()
     loads = ["idle"] + (["hog"] if args.hog else [])
+    spin = None if args.spin_us is None else args.spin_us * 1e-6
     print(f"{args.model}, {args.seconds:g} s per run, client SCHED_FIFO {args.priority}, "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
     for load in loads:
@@ -119,7 +124,8 @@ def main() -> None:
                            local_port=sim.client_port, model=args.model) as robot:
                     for name, fn in (("baseline echo", run_baseline), ("rci_driver", run_driver)):
                         sim.control.reset_counters()
-                        resp = fn(robot, args.seconds, args.priority)
+                        resp = (run_driver(robot, args.seconds, args.priority, spin)
+                                if fn is run_driver else fn(robot, args.seconds, args.priority))
                         fig = sim_figures(sim)
                         ok = (np.percentile(resp, 99.9) < 200e3 and fig["success"] >= 0.999
                               and fig["longest"] < 5)

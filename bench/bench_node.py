@@ -109,6 +109,16 @@ def published(diag) -> tuple[float, dict]:
     return time.monotonic(), {}
 
 
+def recorder_status(diag) -> tuple[float, dict]:
+    """(time, the values of the node's recording status) from its newest diagnostics."""
+    m = diag.wait(lambda m: any(s.name == "rci_driver: recording" for s in m.status), 5.0)
+    m = diag.messages[-1] if diag.messages else m
+    for s in m.status:
+        if s.name == "rci_driver: recording":
+            return time.monotonic(), {kv.key: kv.value for kv in s.values}
+    return time.monotonic(), {}
+
+
 def rate(a: tuple[float, dict], b: tuple[float, dict]) -> dict:
     dt = b[0] - a[0]
     return {k: (b[1][k] - a[1].get(k, 0)) / dt for k in b[1]} if dt > 0 else {}
@@ -146,7 +156,14 @@ def run_client(model: str, seconds: float, priority: int) -> dict:
             robot.close()
 
 
-def run_node(model: str, seconds: float, priority: int) -> dict:
+NODE_RATES = {"joint_states_rate": 1000.0, "robot_state_rate": 1000.0, "wrench_rate": 0.0,
+              "tcp_pose_rate": 0.0, "diagnostics_rate": 2.0}
+
+
+def run_node(model: str, seconds: float, priority: int, recording=None,
+             rates: dict | None = None) -> dict:
+    """`recording`: a folder for the node's bag (None: recording off); `rates`: the node's
+    rate parameters (default NODE_RATES; {} = the node's own defaults)."""
     import rclpy  # noqa: F401 - after the environment is set
     from diagnostic_msgs.msg import DiagnosticArray
     from node_harness import NodeUnderTest
@@ -157,9 +174,9 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
     from rci_msgs.msg import LinkStatistics
     from rci_msgs.msg import RobotState as RobotStateMsg
 
-    rig = NodeUnderTest(model, plugins=False, loss_threshold=1000, params={
-        "realtime.priority": priority, "joint_states_rate": 1000.0, "robot_state_rate": 1000.0,
-        "wrench_rate": 0.0, "tcp_pose_rate": 0.0, "diagnostics_rate": 2.0})
+    rates = NODE_RATES if rates is None else rates
+    rig = NodeUnderTest(model, plugins=False, loss_threshold=1000, recording=recording,
+                        params={"realtime.priority": priority, **rates})
     rig.start()
     try:
         pid = rig.proc.pid
@@ -192,7 +209,7 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         rs.clear()
         ls.clear()
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
-        d0 = published(diag)
+        d0, r0 = published(diag), recorder_status(diag)
         moves, failures = 0, []
         while time.monotonic() - t0 < seconds:
             goal = MoveJoints.Goal(positions=(qa if moves % 2 == 0 else qb).tolist(),
@@ -211,7 +228,7 @@ def run_node(model: str, seconds: float, priority: int) -> dict:
         moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
                   "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
                   "js_rate": len(js.times) / move_t, "rs_rate": len(rs.times) / move_t,
-                  "published": rate(d0, published(diag))}
+                  "published": rate(d0, published(diag)), "recorder": (r0, recorder_status(diag))}
         lat, lat_rs = js.latency(), rs.latency()
         stats = list(ls.messages)
         client.destroy()
@@ -232,22 +249,33 @@ def _lat(x: np.ndarray) -> str:
     return f"p50 {p[0]:6.2f}  p99 {p[1]:6.2f}  p99.9 {p[2]:7.2f}  max {x.max() * 1e3:7.2f} ms"
 
 
+def link_figures(messages: list) -> dict:
+    """Loop response time (µs) from the node's link_statistics during motion: the median over
+    the 1000-cycle windows of each window's p50, p99, p99.9, the worst window, the max."""
+    link = [m for m in messages if m.cycles > 0]
+    if not link:
+        return {}
+    p99 = [m.response_time_p99 * 1e6 for m in link]
+    p999 = [m.response_time_p999 * 1e6 for m in link]
+    return {"p50": float(np.median([m.response_time_p50 for m in link]) * 1e6),
+            "p99": float(np.median(p99)), "p99 worst": max(p99),
+            "p99.9": float(np.median(p999)), "p99.9 worst": max(p999),
+            "max": max(m.response_time_max for m in link) * 1e6, "windows": len(link),
+            "last": link[-1]}
+
+
 def report(client: dict, node: dict, seconds: float) -> None:
     print(f"\n=== loop ({seconds:g} s of MoveJoints / move_j back and forth, speed 0.3) ===")
     r = client["responses"]
     print(f"client alone   response {percentiles_us(r)}   ({len(r)} cycles, "
           f"{client['moves']} moves)")
-    link = [m for m in node["link"] if m.cycles > 0]
-    if link:
-        p50 = np.median([m.response_time_p50 for m in link]) * 1e6
-        p99 = [m.response_time_p99 * 1e6 for m in link]
-        p999 = [m.response_time_p999 * 1e6 for m in link]
-        mx = max(m.response_time_max for m in link) * 1e6
-        print(f"node           response p50 {p50:7.1f}  p99 {np.median(p99):7.1f} (worst window "
-              f"{max(p99):.1f})  p99.9 {np.median(p999):7.1f} (worst {max(p999):.1f})  max "
-              f"{mx:8.1f} µs   (per 1000-cycle window, {len(link)} windows, {node['moves']} "
-              "moves)")
-        last = link[-1]
+    f = link_figures(node["link"])
+    if f:
+        print(f"node           response p50 {f['p50']:7.1f}  p99 {f['p99']:7.1f} (worst window "
+              f"{f['p99 worst']:.1f})  p99.9 {f['p99.9']:7.1f} (worst {f['p99.9 worst']:.1f})  "
+              f"max {f['max']:8.1f} µs   (per 1000-cycle window, {f['windows']} windows, "
+              f"{node['moves']} moves)")
+        last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
               f"{last.realtime_scheduling}")

@@ -15,6 +15,7 @@ Target (docs/sim.md): interval p99 within 1 +- 0.25 ms and no gap over 2 ms in 6
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import struct
 import subprocess
@@ -63,7 +64,15 @@ def listen(sock: socket.socket, seconds: float, answer=None) -> tuple[np.ndarray
     return stamps[:k], ids[:k]
 
 
-def report(title: str, stamps: np.ndarray, ids: np.ndarray, seconds: float, status: dict) -> None:
+def steal_ms() -> float:
+    """Time the hypervisor ran something else while this VM wanted the CPU (/proc/stat steal)."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()
+    return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+
+
+def report(title: str, stamps: np.ndarray, ids: np.ndarray, seconds: float, status: dict,
+           steal: float) -> None:
     iv = np.diff(stamps) * 1e3
     p = np.percentile(iv, [50, 99, 99.9]) if iv.size else [np.nan] * 3
     outside = np.mean(np.abs(iv - 1.0) > 0.25) * 100 if iv.size else np.nan
@@ -74,6 +83,11 @@ def report(title: str, stamps: np.ndarray, ids: np.ndarray, seconds: float, stat
     print(f"interval ms: p50 {p[0]:.3f}  p99 {p[1]:.3f}  p99.9 {p[2]:.3f}  "
           f"min {iv.min():.3f}  max {iv.max():.3f}")
     print(f"intervals outside 1 +- 0.25 ms: {outside:.2f} %;  gaps > 2 ms: {int(np.sum(iv > 2.0))}")
+    big = np.flatnonzero(iv > 2.0)
+    if big.size:
+        at = ", ".join(f"{stamps[i] - stamps[0]:.1f} s ({iv[i]:.1f} ms)" for i in big[:12])
+        print(f"gaps at: {at}{' ...' if big.size > 12 else ''}")
+    print(f"host steal time during the run (/proc/stat): {steal:.0f} ms")
     t = status["timing_us"]
     for name in ("cycle_compute", "wake_latency", "send_interval"):
         h = t[name]
@@ -131,8 +145,10 @@ def main() -> None:
         except BlockingIOError:
             pass
         h = hog() if a.hog else None
+        steal0 = steal_ms()
         try:
             stamps, ids = listen(sock, a.seconds, answer)
+            steal = steal_ms() - steal0
             status = sim.control.status()
         finally:
             if h is not None:
@@ -140,7 +156,7 @@ def main() -> None:
                 h.wait()
         what = ("motion (answering every state)" if a.motion else "idle") + (
             " + CPU hog" if a.hog else "")
-        report(f"{a.model}, {what}, {a.seconds:.0f} s", stamps, ids, a.seconds, status)
+        report(f"{a.model}, {what}, {a.seconds:.0f} s", stamps, ids, a.seconds, status, steal)
         if a.motion:
             c = status["counters"]
             print(f"commands executed {c['commands_executed']}, stale {c['stale_commands']}, "

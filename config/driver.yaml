@@ -18,6 +18,9 @@ rci_driver:
     local_address: "127.0.0.1"       # this PC's address the 1 kHz state arrives on (real robot:
                                      # the PC's address on the robot cable, or 0.0.0.0 for any)
     local_port: 1337                 # UDP port the controller streams to (the HMI's RCI port)
+    state_source_port: -1            # RobotState accepted only from the controller's address
+                                     # and this port: -1 = robot_port, 0 = any port (if the
+                                     # diagnostics count every state as a rejected source)
     robot_model: "xMatePro7"         # xMatePro3 | xMatePro7 (7 joints) | xMate3 | xMate7 (6 joints)
     tcp_timeout: 2.0                 # s to wait for the reply to a TCP command (0.1..30)
     state_timeout: 2.0               # s to wait for the first RobotState at start (0.1..60)
@@ -92,7 +95,8 @@ rci_driver:
     # ---- recording (written by the recorder; declared here so one file configures all) ------
     recording:
       enabled: true                  # write an MCAP bag per session: every loop cycle (state,
-                                     # command, response time), parameters, robot model
+                                     # command, response time), every published topic, service
+                                     # call and log line, parameters, robot model
       folder: "recordings"           # relative to the working directory
 
     # ---- real-time loop (runs in a child process of its own) -------------------------------

@@ -24,7 +24,7 @@ from .loop import (
     OutputKind,
     RealtimeLoop,
 )
-from .motion import OnlineJointTarget, cartesian_move_speed, joint_move_speed
+from .motion import OnlineJointTarget, cartesian_move_speed, cycles_of, joint_move_speed
 from .rt import RealtimeStatus, gc_paused, make_normal, make_realtime
 
 DEFAULT_PRIORITY = 80
@@ -121,7 +121,7 @@ class _StreamedJoints(Controller):
             self._seen = goal
             if goal is not None:
                 self.target.set_target(goal)
-        return self.target.step()
+        return self.target.step(cycles_of(dt, self.target.cycle_time))
 
 
 class JointStreamer:

@@ -50,7 +50,10 @@ class TcpLink:
     """One TCP connection to the controller's RCI port; `request()` sends a command and returns
     its reply frame. Thread-safe."""
 
-    def __init__(self, address: str, port: int, timeout: float = 2.0) -> None:
+    def __init__(self, address: str, port: int, timeout: float = 2.0,
+                 connect: bool = True) -> None:
+        """`connect=False`: start closed (requests answer NotConnected until `connect()`), for
+        an owner that retries while the controller is not there yet."""
         self.address = address
         self.port = int(port)
         self.timeout = float(timeout)
@@ -59,9 +62,27 @@ class TcpLink:
         self._reader = wire.FrameReader()
         self._backlog: collections.deque[bytes] = collections.deque()
         self._command_id = 0
+        self._sock: socket.socket | None = None
         check_destination(address)
+        if connect:
+            self.connect()
+
+    def connect(self) -> None:
+        """Open the connection (a no-op when open); raises NotConnected saying what to check."""
+        if self._sock is not None:
+            return
+        sock = self._open()  # outside the lock: a request meanwhile fails fast, not late
+        with self._lock:
+            if self._sock is not None:
+                sock.close()
+                return
+            self._reader = wire.FrameReader()
+            self._backlog.clear()
+            self._sock = sock
+
+    def _open(self) -> socket.socket:
         try:
-            sock = socket.create_connection((address, self.port), timeout=self.timeout)
+            sock = socket.create_connection((self.address, self.port), timeout=self.timeout)
         except OSError as e:
             reason = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
             raise NotConnected(
@@ -69,7 +90,7 @@ class TcpLink:
                 + HMI_HINT
             ) from None
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._sock: socket.socket | None = sock
+        return sock
 
     @property
     def where(self) -> str:
@@ -89,7 +110,8 @@ class TcpLink:
         with self._lock:
             sock = self._sock
             if sock is None:
-                raise NotConnected(f"the TCP link to {self.where} is closed")
+                raise NotConnected(f"not connected to the controller at {self.where} "
+                                   "(the TCP link is closed)")
             self._command_id = (self._command_id + 1) & 0xFFFFFFFF
             cid = self._command_id
             data = wire.encode_request(command, cid, **fields)
@@ -100,11 +122,11 @@ class TcpLink:
                 sock.sendall(data)
             except TimeoutError:
                 self._close_locked()
-                raise NotConnected(f"sending {name} to {self.where} timed out; "
+                raise NotConnected(f"not connected: sending {name} to {self.where} timed out; "
                                    "connection closed") from None
             except OSError as e:
                 self._close_locked()
-                raise NotConnected(f"sending {name} to {self.where} failed ({e}); "
+                raise NotConnected(f"not connected: sending {name} to {self.where} failed ({e}); "
                                    "connection closed") from None
             while True:
                 while self._backlog:
@@ -122,12 +144,12 @@ class TcpLink:
                     continue  # the deadline check above raises
                 except OSError as e:
                     self._close_locked()
-                    raise NotConnected(f"TCP connection to {self.where} lost while waiting for "
-                                       f"{name} ({e})") from None
+                    raise NotConnected(f"not connected: the TCP connection to {self.where} was "
+                                       f"lost while waiting for {name} ({e})") from None
                 if not chunk:
                     self._close_locked()
-                    raise NotConnected(f"the controller at {self.where} closed the TCP connection "
-                                       f"while {name} waited for its reply")
+                    raise NotConnected(f"not connected: the controller at {self.where} closed "
+                                       f"the TCP connection while {name} waited for its reply")
                 try:
                     self._backlog.extend(self._reader.feed(chunk))
                 except wire.WireError as e:
@@ -185,8 +207,8 @@ def _resolve_ipv4(address: str) -> str:
 class UdpLink:
     """The 1 kHz channel: RobotState from the controller, RobotCommand to it.
 
-    Only datagrams whose source IP is the controller's (and, if `source_port` is given, whose
-    source port is that) are accepted; the controller sends from its bound port, normally 1337.
+    Only datagrams from the controller's IP and source port are accepted: `source_port` None
+    means the controller's UDP port (it sends from its bound port, normally 1337), 0 any port.
     """
 
     def __init__(self, local_address: str = "0.0.0.0", local_port: int = 1337,
@@ -194,7 +216,7 @@ class UdpLink:
                  source_port: int | None = None) -> None:
         self.controller_ip = check_destination(controller_address)
         self.controller_port = int(controller_port)
-        self.source_port = source_port
+        self.source_port = self.controller_port if source_port is None else (source_port or None)
         self._dest = (self.controller_ip, self.controller_port)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -229,29 +251,32 @@ class UdpLink:
         return UdpStats(self.received, self.rejected_sources, self.malformed,
                         self.last_rejected_source, self.last_malformed, self.send_dropped)
 
-    def recv_state(self, out: np.ndarray, timeout: float) -> bool:
+    def recv_state(self, out: np.ndarray, timeout: float, spin_after: float | None = None) -> bool:
         """Receive the next valid RobotState from the controller into `out` (a wire.new_state()
         record); False if none arrived within `timeout` s (0: only what is already queued).
-        Foreign and malformed datagrams are counted and skipped; `out` changes only on True."""
+        Foreign and malformed datagrams are counted and skipped; `out` changes only on True.
+
+        spin_after: sleep only this long (s), then busy-poll until the timeout. A virtual CPU
+        that halts while waiting can take milliseconds to be woken by the datagram; spinning
+        through the short window where the next state is due keeps it awake."""
         sock = self._sock
         if sock is None:
             raise NotConnected("the UDP link is closed")
-        deadline = -1.0
+        deadline = spin_from = -1.0
         while True:
             try:
                 n, src = sock.recvfrom_into(self._buf)
             except BlockingIOError:
+                now = time.monotonic()
                 if deadline < 0:
                     if timeout <= 0:
                         return False
-                    deadline = time.monotonic() + timeout
-                    remaining = timeout
-                else:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        return False
-                if not self._poll.poll(remaining * 1000.0):
+                    deadline = now + timeout
+                    spin_from = deadline if spin_after is None else now + spin_after
+                elif now >= deadline:
                     return False
+                if now < spin_from:  # sleep (woken by a datagram) until the spinning starts
+                    self._poll.poll(max(min(spin_from, deadline) - now, 0.0) * 1000.0)
                 continue
             except ConnectionRefusedError:
                 continue  # an ICMP error for an earlier command; nothing to receive

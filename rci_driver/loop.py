@@ -11,7 +11,13 @@ where they are not:
   cannot trip a limit reflex; a callback that raises or returns garbage is replaced by the
   shaper's `hold()` (a jerk-limited stop), and by policy either stops the loop or goes on; one
   that overruns its budget is counted (its output still goes out: an OS preemption is not its
-  fault), and one that overruns `late_limit` cycles in a row is treated as a fault;
+  fault), and one that overruns `late_limit` cycles in a row, or for `late_time_limit` s in a
+  row (from the third late cycle: a slow plugin, before the robot counts its commands lost), is
+  treated as a fault;
+* behind after a slow cycle (states queued): only the newest state is answered, the older ones
+  are handed to `on_unanswered` (so a recorder still sees every state);
+* the robot ends the motion itself (robot mode no longer MOVE without an error bit: motors
+  powered off from outside, a StopMove from elsewhere): MotionEnded;
 * a finished motion is brought to rest by the shaper before the loop returns (the manual requires
   zero velocity and acceleration at the end), then the caller sends StopMove.
 Nothing here logs, locks or allocates per cycle beyond small numpy temporaries.
@@ -85,6 +91,10 @@ class CallbackController(Controller):
         return self.callback(state, dt)
 
 
+class MotionEnded(ControlError):
+    """The robot left MOVE during control without an error bit (e.g. motors off from outside)."""
+
+
 class LoopPolicy(Enum):
     STOP = "stop"  # a controller fault brings the arm to rest, then the loop raises
     HOLD = "hold"  # a controller fault holds this cycle; the loop goes on calling it
@@ -97,6 +107,10 @@ class LoopConfig:
     lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
     late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
     late_limit: int = 20  # consecutive late cycles that make the controller faulty
+    late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)
+    # s before the next state is due from which the wait busy-polls instead of sleeping (a
+    # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core.
+    spin: float = 0.0003
     on_controller_error: LoopPolicy = LoopPolicy.STOP
     log_length: int = 50
     stats_length: int = 1 << 16
@@ -113,6 +127,7 @@ class CycleStats:
         self.late = 0
         self.refused = 0  # outputs the shaper refused (NaN, wrong length)
         self.stale = 0  # states older than one already answered (duplicated/reordered), skipped
+        self.skipped = 0  # queued states passed over for a newer one (the loop was behind)
         self.last_fault = ""  # what the controller did wrong last (not written per cycle)
 
     def add(self, ns: int) -> None:
@@ -131,7 +146,8 @@ class CycleStats:
     def summary(self) -> dict:
         return {"cycles": self.count, "resends": self.resends,
                 "controller_errors": self.controller_errors, "late": self.late,
-                "refused": self.refused, "stale": self.stale, "last_fault": self.last_fault,
+                "refused": self.refused, "stale": self.stale, "skipped": self.skipped,
+                "last_fault": self.last_fault,
                 "response": self.percentiles()}
 
 
@@ -139,9 +155,12 @@ class RealtimeLoop:
     """Runs one motion: `run(controller)` returns when it finished, or raises."""
 
     def __init__(self, udp, spec: RobotSpec, config: LoopConfig | None = None,
-                 on_cycle: Callable[[bool], None] | None = None) -> None:
+                 on_cycle: Callable[[bool], None] | None = None,
+                 on_unanswered: Callable[[np.ndarray], None] | None = None) -> None:
         """`on_cycle(sent)` runs after each cycle's send (sent=False on a state timeout): the
-        hook through which a host publishes snapshots; it must be as cheap as the cycle."""
+        hook through which a host publishes snapshots; it must be as cheap as the cycle.
+        `on_unanswered(record)` gets each state received but not answered (drained at the
+        start, passed over when behind, duplicated or reordered), for a complete recording."""
         self.udp = udp
         self.spec = spec
         self.config = config or LoopConfig()
@@ -156,6 +175,8 @@ class RealtimeLoop:
         self._log_count = 0
         self.stop_requested = False
         self.on_cycle = on_cycle
+        self.on_unanswered = on_unanswered
+        self._spare = wire.new_state()
         self.controller: Controller | None = None
         self._next: Controller | None = None
 
@@ -229,12 +250,32 @@ class RealtimeLoop:
         self.stats.last_fault = what
 
     # -- the cycle --------------------------------------------------------------------------
-    def _receive(self, timeout: float) -> bool:
-        return self.udp.recv_state(self._state, timeout)
+    def _receive(self, timeout: float, spin_after: float | None = None) -> bool:
+        return self.udp.recv_state(self._state, timeout, spin_after)
+
+    def _unanswered(self, rec: np.ndarray) -> None:
+        if self.on_unanswered is not None:
+            self.on_unanswered(rec)
+
+    def _drain(self) -> None:
+        """Pass over every queued state (each to on_unanswered)."""
+        while self.udp.recv_state(self._spare, 0.0):
+            self._unanswered(self._spare)
+
+    def _catch_up(self) -> None:
+        """States queued behind the one just received (a late cycle): keep the newest."""
+        spare, state = self._spare, self._state
+        while self.udp.recv_state(spare, 0.0):
+            self.stats.skipped += 1
+            if spare["message_id"] > state["message_id"]:
+                self._unanswered(state)
+                state[...] = spare
+            else:
+                self._unanswered(spare)
 
     def wait_first_state(self) -> wire.RobotState:
         """Discard queued states and wait for a fresh one (avoids the vendor's stale burst)."""
-        self.udp.drain()
+        self._drain()
         if not self._receive(self.config.lost_timeout * 10):
             raise NotConnected("no RobotState from the controller while starting control")
         return self._view
@@ -242,6 +283,7 @@ class RealtimeLoop:
     def _check_errors(self) -> None:
         errors = self._state["errors"]
         if errors.any():
+            self._unanswered(self._state)  # recorded too: it shows the fault
             self._log()  # the last entry is the state that carried the error
             raise ControlError(wire.error_names(errors), self.recent())
 
@@ -251,21 +293,26 @@ class RealtimeLoop:
         cycle = self.spec.cycle_time
         self.wait_first_state()
         self._check_errors()
+        self._unanswered(self._state)  # the motion starts on the next one
         kind = controller.kind
         shaper = self._make_shaper(kind)
         self._cmd[...] = 0
         self.controller = controller
         controller.start(self._view)
-        self.udp.drain()  # states that queued while start() ran are stale: answer fresh ones
+        self._drain()  # states that queued while start() ran are stale: answer fresh ones
         last_id = int(self._state["message_id"])
         finishing = False
         late_run = 0
+        late_ns = 0  # time spent in the present run of late cycles
+        seen_move = False
         target = None  # the last output the shaper accepted (a finished motion settles on it)
         failed: BaseException | None = None
         perf = time.perf_counter_ns
         t_state = perf()
+        spin_lead = int((cycle - cfg.spin) * 1e9) if cfg.spin > 0 else None
         while True:
-            if not self._receive(cfg.state_timeout):
+            spin_after = None if spin_lead is None else (t_state + spin_lead - perf()) * 1e-9
+            if not self._receive(cfg.state_timeout, spin_after):
                 if perf() - t_state > cfg.lost_timeout * 1e9:
                     raise NotConnected(
                         f"no RobotState for {cfg.lost_timeout * 1000:.0f} ms during control")
@@ -276,11 +323,22 @@ class RealtimeLoop:
                     self.on_cycle(False)
                 continue
             t_state = perf()
+            self._catch_up()
             self._check_errors()
             mid = int(self._state["message_id"])
             if mid <= last_id:  # a duplicated or reordered datagram: never answer the past
                 self.stats.stale += 1
+                self._unanswered(self._state)
                 continue
+            if self._state["robot_mode"] == wire.RobotMode.MOVE:
+                seen_move = True
+            elif seen_move:
+                self._unanswered(self._state)
+                self._log()
+                mode = wire.RobotMode(int(self._state["robot_mode"])).name
+                raise MotionEnded([], self.recent(), message=(
+                    f"the robot ended the motion (robot mode {mode}, no error bit): motors "
+                    "powered off from outside, or a StopMove from another client"))
             steps = mid - last_id  # > 1 after lost states: the shaper differentiates over them
             dt = steps * cycle
             last_id = mid
@@ -301,15 +359,19 @@ class RealtimeLoop:
                         finishing = True
                     if kind is OutputKind.CARTESIAN and isinstance(out, tuple):
                         out, psi = out
-                    if perf() - t_state > cfg.late_budget * 1e9:
+                    took = perf() - t_state
+                    if took > cfg.late_budget * 1e9:
                         self.stats.late += 1
                         late_run += 1
-                        if late_run >= cfg.late_limit:
-                            raise TimeoutError(f"{controller.name} took longer than "
-                                               f"{cfg.late_budget * 1e3:.1f} ms in {late_run} "
-                                               "cycles in a row")
+                        late_ns += took
+                        if late_run >= cfg.late_limit or (
+                                late_run > 2 and late_ns > cfg.late_time_limit * 1e9):
+                            raise TimeoutError(
+                                f"{controller.name} took longer than "
+                                f"{cfg.late_budget * 1e3:.1f} ms in {late_run} cycles in a row "
+                                f"({late_ns * 1e-6:.1f} ms in all; the budget is one cycle)")
                     else:
-                        late_run = 0
+                        late_run = late_ns = 0
                     shaped = shaper.shape(out, steps)
                     target = out
                 except ShapingError as e:

@@ -57,6 +57,7 @@ _PARALLEL_EPS = 1e-9  # |u x z| below this: S->W is vertical, use base x as the 
 _STRETCHED_EPS = 1e-9  # distance of E from line S-W below this (m): psi undefined
 _NEAREST_TOL = 1e-4  # rad: null-space step left when IK stops pulling towards the seed
 _STALL_ITERS = 15  # IK iterations without a 1 % better residual before a run gives up
+_TRACK_ITERS = 3  # ik_track: damped least squares steps before falling back to ik()
 
 
 class IKError(ValueError):
@@ -328,6 +329,15 @@ class RobotModel:
         return e
 
     # -- inverse kinematics ------------------------------------------------------------------
+
+    def ik_track(self, pose: np.ndarray, q_prev: np.ndarray, psi: float | None = None,
+                 tol: float = 1e-6, max_iter: int = 100) -> np.ndarray:
+        """IK for a pose streamed at 1 kHz, close to the previous solution q_prev: a few damped
+        least squares steps from there (a small pose change converges in one or two), and the
+        full ik() only if they do not. No anchor pull: the minimum-norm step already stays
+        nearest to q_prev. The caller has validated pose (4x4 float) and psi."""
+        q, ok, _ = self._solve(pose, q_prev, psi, tol, _TRACK_ITERS)
+        return q if ok else self.ik(pose, q_prev, psi=psi, tol=tol, max_iter=max_iter)
 
     def ik(self, pose: np.ndarray, q_seed, psi: float | None = None, tol: float = 1e-6,
            max_iter: int = 100) -> np.ndarray:

@@ -140,6 +140,23 @@ def set_rest(inp: InputParameter, position) -> None:
     inp.control_interface = ControlInterface.Position
 
 
+def cycles_of(dt: float, cycle_time: float) -> int:
+    """The whole cycles in a controller's dt (1 normally; more after lost or skipped states)."""
+    return max(1, round(dt / cycle_time))
+
+
+def advance(otg: Ruckig, inp: InputParameter, out: OutputParameter, cycles: int) -> Result:
+    """Run an online Ruckig `cycles` cycles on: a stream keeps to time across lost states, so
+    its samples stay on one jerk-limited profile (which any spacing of them respects)."""
+    result = Result.Finished
+    for _ in range(cycles):
+        result = otg.update(inp, out)
+        out.pass_to_input(inp)
+        if result == Result.Finished:
+            break
+    return result
+
+
 def _plan(otg: Ruckig, inp: InputParameter, traj: Trajectory, what: str) -> None:
     try:
         result = otg.calculate(inp, traj)
@@ -198,11 +215,13 @@ class JointMotionGenerator:
         pv = [self._traj.at_time(t)[:2] for t in np.linspace(0.0, self.duration, count)]
         return np.array([p for p, _ in pv]), np.array([v for _, v in pv])
 
-    def step(self) -> tuple[np.ndarray, bool]:
-        """The next cycle's joint position, and whether the move is finished (at q_goal)."""
+    def step(self, cycles: int = 1) -> tuple[np.ndarray, bool]:
+        """The joint position `cycles` cycles on (more than 1 after lost or skipped states: the
+        move keeps to time, so what is sent stays a sample of one smooth profile), and whether
+        the move is finished (at q_goal)."""
         if self._steps < 0:
             raise RuntimeError("JointMotionGenerator.step() before start()")
-        self._k += 1
+        self._k += cycles
         if self._k >= self._steps:
             self._k = self._steps
             self.velocity.fill(0.0)
@@ -275,11 +294,12 @@ class CartesianMotionGenerator:
         t[:3, 3] = self._p0 + s * self._dp
         return t
 
-    def step(self) -> tuple[np.ndarray, bool]:
-        """The next cycle's TCP pose (4x4), and whether the move is finished (at pose_goal)."""
+    def step(self, cycles: int = 1) -> tuple[np.ndarray, bool]:
+        """The TCP pose (4x4) `cycles` cycles on, and whether the move is finished (at
+        pose_goal)."""
         if self._steps < 0:
             raise RuntimeError("CartesianMotionGenerator.step() before start()")
-        self._k += 1
+        self._k += cycles
         if self._k >= self._steps:
             self._k = self._steps
             return self.pose_goal.copy(), True
@@ -299,6 +319,7 @@ class OnlineJointTarget:
                  soft_limit_margin_rad: float = DEFAULT_SOFT_LIMIT_MARGIN) -> None:
         self.speed_factor = check_speed_factor(speed_factor)
         self._spec = spec
+        self.cycle_time = spec.cycle_time
         self._soft = soft_limit_margin_rad
         self.max_velocity, self.max_acceleration, self.max_jerk = joint_limits(
             spec, self.speed_factor, margin)
@@ -321,12 +342,11 @@ class OnlineJointTarget:
             self._spec, q, "q_target", self._soft).tolist()
         self._result = Result.Working
 
-    def step(self) -> np.ndarray:
-        """The next cycle's joint position."""
+    def step(self, cycles: int = 1) -> np.ndarray:
+        """The joint position `cycles` cycles on."""
         if not self._ready:
             raise RuntimeError("OnlineJointTarget.step() before reset()")
-        self._result = self._otg.update(self._inp, self._out)
-        self._out.pass_to_input(self._inp)
+        self._result = advance(self._otg, self._inp, self._out, cycles)
         if self._result == Result.Finished:  # land exactly on the target (Ruckig: to ~1 ulp)
             self._inp.current_position = self._inp.target_position
             return np.array(self._inp.target_position)

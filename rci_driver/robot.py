@@ -52,9 +52,13 @@ class Robot:
                  local_address: str = "0.0.0.0", local_port: int = 1337,
                  model: str = "xMatePro7", tcp_timeout: float = 2.0, state_timeout: float = 1.0,
                  controller_udp_port: int | None = None,
-                 state_source: Callable[[], wire.RobotState | None] | None = None) -> None:
+                 state_source: Callable[[], wire.RobotState | None] | None = None,
+                 wait_for_controller: bool = True) -> None:
         """`state_source`: when given (the owner of the UDP link, e.g. RealtimeProcess.state), no
-        UDP socket is bound here and read_state()/start_move() poll it every 1 ms instead."""
+        UDP socket is bound here and read_state()/start_move() poll it every 1 ms instead.
+        `wait_for_controller=False` (with a state_source): do not require the controller to be
+        there yet; commands raise NotConnected until `reconnect()` succeeds (a node that starts
+        before its robot)."""
         if model not in MODELS:
             raise ArgumentError("model", model, ", ".join(MODELS), problem="is not a known model")
         self.spec: RobotSpec = load_spec(model)
@@ -65,7 +69,14 @@ class Robot:
         self._udp: UdpLink | None = None
         self._state_source = state_source
         self._model = None
-        self._tcp = TcpLink(address, port, tcp_timeout)
+        lenient = state_source is not None and not wait_for_controller
+        self._tcp = TcpLink(address, port, tcp_timeout, connect=not lenient)
+        if lenient:
+            try:
+                self._tcp.connect()
+            except NotConnected:
+                pass  # the owner retries with reconnect()
+            return
         try:
             if state_source is not None:
                 if not self._recv(self._state, self.state_timeout):
@@ -167,9 +178,8 @@ class Robot:
     def reconnect(self) -> None:
         """A new TCP connection to the same controller (after it closed the old one, e.g. on a
         reboot); raises NotConnected while it does not answer."""
-        old = self._tcp
-        old.close()
-        self._tcp = TcpLink(old.address, old.port, old.timeout)
+        self._tcp.close()
+        self._tcp.connect()
 
     def close(self) -> None:
         if self._udp is not None:
@@ -261,7 +271,10 @@ class Robot:
         self._call(C.AUTOMATIC_ERROR_RECOVERY)
 
     def reboot_robot(self) -> None:
+        """The controller closes the TCP connection after its reply; so does this side (then
+        commands raise NotConnected until reconnect())."""
         self._call(C.REBOOT_ROBOT)
+        self._tcp.close()
 
     def get_safety_stop_state(self) -> wire.SafetyStopState:
         frame = self._call(C.GET_SAFETY_STOP_STATE)

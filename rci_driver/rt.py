@@ -40,8 +40,23 @@ def _kernel() -> tuple[bool, str]:
     except OSError:
         rt = False
     version = platform.version()
+    if "PREEMPT_DYNAMIC" in version and not rt:
+        return rt, f"PREEMPT_DYNAMIC, mode {_dynamic_preempt_mode()}"
     preempt = next((p for p in ("PREEMPT_RT", "PREEMPT") if p in version), "none")
     return rt, preempt
+
+
+def _dynamic_preempt_mode() -> str:
+    """A PREEMPT_DYNAMIC kernel chooses none/voluntary/full at boot (preempt=...); with "none"
+    a real-time thread waits for whatever kernel code runs on its core. The active mode is the
+    one in parentheses in debugfs, which is often not readable."""
+    try:
+        with open("/sys/kernel/debug/sched/preempt") as f:
+            modes = f.read().split()
+    except OSError:
+        return "unknown (/sys/kernel/debug/sched/preempt not readable; see dmesg 'Dynamic Preempt')"
+    active = next((m.strip("()") for m in modes if m.startswith("(")), "unknown")
+    return active
 
 
 def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:

@@ -12,6 +12,7 @@ A controller is named by a factory "module:Class" and built in the child as
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import multiprocessing as mp
 import time
@@ -22,7 +23,7 @@ import numpy as np
 from . import wire
 from .errors import ControlError, NotConnected
 from .link import UdpLink
-from .loop import Controller, LoopConfig, RealtimeLoop
+from .loop import Controller, LoopConfig, MotionEnded, RealtimeLoop
 from .rt import gc_paused, make_realtime
 from .shm import Ring, Snapshot
 from .spec import load_spec
@@ -41,6 +42,8 @@ STATUS_DTYPE = np.dtype([
     ("controller_errors", "<u8"),
     ("late", "<u8"),
     ("refused", "<u8"),
+    ("stale", "<u8"),  # duplicated or reordered states the loop did not answer
+    ("skipped", "<u8"),  # queued states passed over for a newer one (the loop was behind)
     ("response", "<f8", (4,)),  # p50, p99, p99.9, max of the last window (s)
     ("udp_received", "<u8"),
     ("udp_rejected", "<u8"),
@@ -93,7 +96,7 @@ class _Child:
         self.setpoint = Snapshot(SETPOINT_DTYPE, names["setpoint"])
         self.ring = Ring(LOG_DTYPE, cfg["log_capacity"], names["log"])
         self.udp = UdpLink(cfg["local_address"], cfg["local_port"], cfg["controller_address"],
-                           cfg["controller_port"])
+                           cfg["controller_port"], source_port=cfg["source_port"])
         self.config: LoopConfig = cfg["loop_config"] or LoopConfig()
         self.loop: RealtimeLoop | None = None
         self._state = wire.new_state()
@@ -131,6 +134,7 @@ class _Child:
             st["cycles"], st["resends"] = s.count, s.resends
             st["controller_errors"], st["late"], st["refused"] = (
                 s.controller_errors, s.late, s.refused)
+            st["stale"], st["skipped"] = s.stale, s.skipped
             n = min(s.count, STATS_WINDOW)
             if n:
                 i = s.count % len(s.response_ns)
@@ -169,6 +173,12 @@ class _Child:
                 self.conn.send(("refused", f"{request[1]}: {type(e).__name__}: {e}"))
         elif kind in ("run", "switch"):
             self._pending = request
+        elif kind == "soft_limits":
+            self.config.shaping = dataclasses.replace(self.config.shaping, q_min=request[1],
+                                                      q_max=request[2])
+
+    def _on_unanswered(self, rec: np.ndarray) -> None:
+        self._publish(rec, None, -1)
 
     def _on_cycle(self, sent: bool) -> None:
         loop = self.loop
@@ -187,20 +197,26 @@ class _Child:
         try:
             controller = build_controller(factory, self.spec, params, SetpointReader(self.setpoint))
         except Exception as e:  # noqa: BLE001
-            self.conn.send(("failed", factory, f"{type(e).__name__}: {e}", []))
+            self.conn.send(("failed", factory, f"{type(e).__name__}: {e}", [], False))
             return
-        self.loop = RealtimeLoop(self.udp, self.spec, self.config, on_cycle=self._on_cycle)
+        self.loop = RealtimeLoop(self.udp, self.spec, self.config, on_cycle=self._on_cycle,
+                                 on_unanswered=self._on_unanswered)
         self._set(moving=1, controller=controller.name.encode()[:63], fault=b"")
-        event = ("finished", controller.name, "", [])
+        # ("failed", name, text, error bits, robot_side): robot_side when the robot (or the link
+        # to it) ended the motion, not the controller: error_recovery may restart it.
+        event = ("finished", controller.name, "", [], False)
+        name = controller.name
         try:
             self.loop.run(controller)
+        except MotionEnded as e:
+            event = ("failed", name, str(e), [], True)
         except ControlError as e:
-            event = ("failed", controller.name, str(e), e.error_bits)
+            event = ("failed", name, str(e), e.error_bits, bool(e.error_bits))
         except NotConnected as e:
-            event = ("failed", controller.name, str(e), [])
+            event = ("failed", name, f"{name}: {e}", [], True)
         except Exception as e:  # noqa: BLE001 - the process must outlive any controller
-            event = ("failed", controller.name, f"{type(e).__name__}: {e}\n"
-                     + traceback.format_exc(limit=3), [])
+            event = ("failed", name, f"{type(e).__name__}: {e}\n"
+                     + traceback.format_exc(limit=3), [], False)
         self._publish_stats()
         self._set(moving=0, fault=event[2].encode()[:255])
         self.conn.send(event)
@@ -271,9 +287,12 @@ class RealtimeProcess:
     def __init__(self, model: str, controller_address: str, controller_port: int = 1337,
                  local_address: str = "0.0.0.0", local_port: int = 1337, priority: int = 80,
                  cpu: int | None = None, log_capacity: int = 8192,
-                 loop_config: LoopConfig | None = None, preload: tuple[str, ...] = ()) -> None:
+                 loop_config: LoopConfig | None = None, preload: tuple[str, ...] = (),
+                 source_port: int | None = None) -> None:
         """`preload`: controller factories ("module:Class") whose modules the child imports at
-        start, so that building one later (a run or a hand-over) does not import in a cycle."""
+        start, so that building one later (a run or a hand-over) does not import in a cycle.
+        `source_port`: the UDP port states must come from (None: the controller's port, 0: any
+        port of the controller's address)."""
         self.spec = load_spec(model)
         self.packing = wire.JointPacking(self.spec.wire_slots)
         self.status_shm = Snapshot(STATUS_DTYPE)
@@ -281,7 +300,8 @@ class RealtimeProcess:
         self.ring = Ring(LOG_DTYPE, log_capacity)
         self._cfg = dict(model=model, controller_address=controller_address,
                          controller_port=controller_port, local_address=local_address,
-                         local_port=local_port, priority=priority, cpu=cpu,
+                         local_port=local_port, source_port=source_port, priority=priority,
+                         cpu=cpu,
                          log_capacity=log_capacity, loop_config=loop_config,
                          preload=tuple(preload))
         self._setpoint = np.zeros((), SETPOINT_DTYPE)
@@ -333,9 +353,16 @@ class RealtimeProcess:
     def stop_controller(self) -> None:
         self._conn.send(("stop",))
 
+    def set_soft_limits(self, lower, upper) -> None:
+        """Soft joint limits the shaper clamps to from the next motion on (SetJointLimit with
+        auto_limit, as the vendor client does); None, None: the model's limits again."""
+        lo = None if lower is None else np.asarray(lower, dtype=float)
+        hi = None if upper is None else np.asarray(upper, dtype=float)
+        self._conn.send(("soft_limits", lo, hi))
+
     def events(self, timeout: float = 0.0) -> list:
-        """Messages from the child since the last call: ('finished'|'failed', name, text, bits),
-        ('switched', name), ('refused', text)."""
+        """Messages from the child since the last call: ('finished'|'failed', name, text, bits,
+        robot_side), ('switched', name), ('refused', text)."""
         out = []
         if self._conn is None:
             return out

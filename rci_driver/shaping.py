@@ -77,6 +77,7 @@ MAX_CYCLES = 100_000  # cycles one call may cover
 IRREGULAR = 30  # cycles after a lost state during which chase/hold samples are verified too
 REST = 1e-12  # command change per cycle (rad, m) below which the output is at rest
 MODES = ("pass", "merge", "chase", "hold")
+FAST_PASS = True  # JointShaper's steady pass on floats (_PassStream); False: numpy path only
 _PASS, _MERGE, _CHASE, _HOLD = range(4)
 _SQRT3 = math.sqrt(3.0)
 
@@ -89,6 +90,10 @@ class ShapingError(ValueError):
 class ShapingConfig:
     cutoff_hz: float = 100.0  # first-order low-pass; 1000 = off (as the vendor client)
     margin: float = 0.9  # share of each manual limit that shaping keeps to
+    # share of margin x the jerk limit the shaper's own profiles (chase, merge, hold) use, as
+    # headroom for a controller that estimates jerk over uneven spacing (a late command it
+    # dropped) less exactly than the divided differences the simulator uses
+    jerk_share: float = 1.0
     soft_limit_margin_rad: float = math.radians(1.0)  # joints kept to [q_min + m, q_max - m]
     q_min: np.ndarray | None = None  # optional tighter user soft limits (SetJointLimit)
     q_max: np.ndarray | None = None
@@ -98,6 +103,8 @@ class ShapingConfig:
             raise ValueError(f"cutoff_hz {self.cutoff_hz!r} is outside (0, {OFF_HZ:g}] Hz")
         if not (math.isfinite(self.margin) and 0.0 < self.margin <= 1.0):
             raise ValueError(f"margin {self.margin!r} is outside (0, 1]")
+        if not (math.isfinite(self.jerk_share) and 0.0 < self.jerk_share <= 1.0):
+            raise ValueError(f"jerk_share {self.jerk_share!r} is outside (0, 1]")
         if not (math.isfinite(self.soft_limit_margin_rad) and self.soft_limit_margin_rad >= 0):
             raise ValueError(f"soft_limit_margin_rad {self.soft_limit_margin_rad!r} must be >= 0")
 
@@ -133,8 +140,9 @@ def _stencils(h: float, k0: int = 1, k1: int = 1, k2: int = 1) -> np.ndarray:
     """Finite differences on history rows [p3, p2, p1, p0], spaced k2, k1, k0 cycles.
 
     The rows (v, vc, a, j) at p0, computed as the controller does (rci_driver/sim/limits.py):
-    v = dp / dt, a = dv / mean dt, j = da / mean dt. vc = v + a dt/2 is the velocity at p0 of
-    the parabola through the last three points.
+    v = dp / dt, a = dv / mean of the last two dt, j = da / mean of the last three dt (the
+    divided differences: exact for samples of a polynomial of that degree, whatever the
+    spacing). vc = v + a dt/2 is the velocity at p0 of the parabola through the last three.
     """
     d0, d1, d2 = k0 * h, k1 * h, k2 * h
     v0 = np.array([0.0, 0.0, -1.0, 1.0]) / d0
@@ -142,7 +150,7 @@ def _stencils(h: float, k0: int = 1, k1: int = 1, k2: int = 1) -> np.ndarray:
     v2 = np.array([-1.0, 1.0, 0.0, 0.0]) / d2
     a0 = (v0 - v1) / ((d0 + d1) / 2.0)
     a1 = (v1 - v2) / ((d1 + d2) / 2.0)
-    return np.stack([v0, v0 + a0 * d0 / 2.0, a0, (a0 - a1) / ((d0 + d1) / 2.0)])
+    return np.stack([v0, v0 + a0 * d0 / 2.0, a0, (a0 - a1) / ((d0 + d1 + d2) / 3.0)])
 
 
 def _seeding(h: float, k1: int = 1, k2: int = 1) -> np.ndarray:
@@ -178,17 +186,19 @@ class _Usage:
     (one max() then answers both questions in the common case)."""
 
     def __init__(self, h: float, v, a, j, m: int, block: int | None = None,
-                 near: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 near: tuple[np.ndarray, np.ndarray] | None = None, brake_jerk=None) -> None:
+        """brake_jerk: the jerk the shaper's own profiles brake with (default j)."""
         self.block = block
         g = m if block is None else m // block
         v, a, j = (np.asarray(x, dtype=float) for x in (v, a, j))
+        jb = j if brake_jerk is None else np.asarray(brake_jerk, dtype=float)
         rows = [1.0 / v, 1.0 / v, 1.0 / a, 1.0 / j, 1.0 / v]
         self.mid = None
         if near is not None:
             self.mid = near[0]
             rows.append(1.0 / np.maximum(near[1], 1e-300))
         self.ilim = np.stack(rows)
-        self.i2j = 1.0 / (2.0 * j)
+        self.i2j = 1.0 / (2.0 * jb)
         self.f = np.empty((4, m))
         self.ff = np.empty((4, m))
         if block is not None:  # sums each block of squares with one matmul
@@ -407,17 +417,17 @@ class _Machine(_FiniteDifferences):
     def _project(self) -> None:
         """Move _hist[3] into the box where every finite difference is inside its limit.
 
-        Needed after lost states only (checked for IRREGULAR cycles after one): over unequal
-        spacings the controller's third difference (it divides by the mean of the latest two
-        intervals) reads up to (3 + g)/4 times the true jerk of the samples, g cycles being the
-        gap two steps back. Each difference is affine in the new sample, so each limit is an
-        interval per coordinate; they are intersected in the order jerk, acceleration, the
+        A safeguard after lost states (checked for IRREGULAR cycles after one): the divided
+        differences of exact samples of one profile stay inside its limits over any spacing,
+        but a chase re-seeded across a gap starts from the parabola through uneven points.
+        Each difference is affine in the new sample, so each limit is an interval per
+        coordinate; they are intersected in the order jerk, acceleration, the
         velocity still to come (|vc| + |a| a_max/2j, a linear bound of |vc| + a^2/2j), vc, v,
         skipping any that no longer fits. The chase profile restarts from the commands."""
         k, hist, box = self._K, self._hist, self._box
         f = k @ hist  # rows v, vc, a, j at the current candidate p
         p = hist[3]
-        c = self._box[2] / (2.0 * self._box[3])  # a_max / 2 j_max
+        c = self._box[2] / (2.0 * self._rlim[2])  # a_max / 2 j (the profiles' braking jerk)
         rows = ((f[3], k[3, 3], box[3]), (f[2], k[2, 3], box[2]),
                 (f[1] + c * f[2], k[1, 3] + c * k[2, 3], box[0]),
                 (f[1] - c * f[2], k[1, 3] - c * k[2, 3], box[0]),
@@ -520,6 +530,89 @@ class _Machine(_FiniteDifferences):
         """_hist[3] was changed in coordinates (by _project)."""
 
 
+class _PassStream:
+    """JointShaper's steady state in plain floats: while a stream passes unchanged every cycle,
+    clamp, low-pass and the finite-difference check of _Usage run here on Python lists. On a
+    virtual CPU that halted between cycles its caches are cold, and there a few dozen float
+    operations cost about a third of the two dozen numpy calls of the general path. The numpy
+    state is written back (flush) only when the general path or a reader needs it.
+
+    The decision is the general path's (test_shaping checks that they agree): pass when every
+    coordinate's v, vc, a, j, vc + a^2/2j and distance from the soft-limit middle are inside."""
+
+    def __init__(self, shaper: JointShaper) -> None:
+        s = shaper
+        n = s._n
+        self.n = n
+        self.lo, self.hi = s.q_min.tolist(), s.q_max.tolist()
+        u = s._check
+        self.iv, self.ivc, self.ia, self.ij, self.ivr = (u.ilim[r].tolist() for r in range(5))
+        self.inear = u.ilim[5].tolist()
+        self.mid = u.mid.tolist()
+        self.i2j = u.i2j.tolist()
+        self.ih = 1.0 / s._h
+        self.gain = s._gain
+        self.rows: list[list[float]] | None = None  # the last 4 targets, oldest first, or None
+
+    def start(self, xh: np.ndarray) -> None:
+        self.rows = xh.tolist()
+
+    def step(self, q_target) -> list[float] | None:
+        """The next command if the target passes unchanged; None (nothing changed) if not."""
+        if isinstance(q_target, np.ndarray):
+            if q_target.shape != (self.n,):
+                return None
+            x = q_target.tolist()
+        elif isinstance(q_target, (list, tuple)) and len(q_target) == self.n:
+            x = q_target
+        else:
+            return None
+        try:
+            total = sum(x)
+        except TypeError:
+            return None
+        if total - total != 0.0:  # NaN or inf somewhere: the general path names it
+            return None
+        rows, ih, gain = self.rows, self.ih, self.gain
+        p3, p2, p1 = rows[1], rows[2], rows[3]
+        lo, hi, mid = self.lo, self.hi, self.mid
+        iv, ivc, ia, ij, ivr, inear, i2j = (self.iv, self.ivc, self.ia, self.ij, self.ivr,
+                                           self.inear, self.i2j)
+        c = [0.0] * self.n
+        worst = 0.0
+        for i in range(self.n):
+            xi = x[i]
+            if xi < lo[i]:
+                xi = lo[i]
+            elif xi > hi[i]:
+                xi = hi[i]
+            if gain is not None:
+                xi = p1[i] + (xi - p1[i]) * gain
+            c[i] = xi
+            v0 = (xi - p1[i]) * ih
+            v1 = (p1[i] - p2[i]) * ih
+            a0 = (v0 - v1) * ih
+            j = (a0 - (v1 - (p2[i] - p3[i]) * ih) * ih) * ih
+            vc = abs(v0 + a0 * 0.5 / ih)
+            g = max(abs(v0) * iv[i], vc * ivc[i], abs(a0) * ia[i], abs(j) * ij[i],
+                    (vc + a0 * a0 * i2j[i]) * ivr[i], abs(xi - mid[i]) * inear[i])
+            if g > worst:
+                worst = g
+        if not worst <= 1.0:
+            return None
+        rows[0], rows[1], rows[2], rows[3] = p3, p2, p1, c
+        return c
+
+    def flush(self, s: JointShaper) -> None:
+        """Write the lists back into the shaper's arrays (the state the general path expects
+        after a pass: commands == targets, filter at the last one)."""
+        rows, self.rows = self.rows, None
+        s._xh[:] = rows
+        s._hist[:3] = rows[1:]
+        s._hist[3] = rows[3]
+        s._xf[:] = rows[3]
+
+
 class JointShaper(_Machine):
     """Clamp, low-pass and jerk-limit joint position commands (see the module docstring)."""
 
@@ -538,28 +631,51 @@ class JointShaper(_Machine):
         self.q_min, self.q_max = lo, hi
         self.max_velocity, self.max_acceleration, self.max_jerk = v, a, j = joint_limits(
             spec, 1.0, config.margin)
-        super().__init__(h, n, _Usage(h, v, a, j, n), v, a, j, Synchronization.No, v * h,
-                         (v, a, j))
+        self.profile_jerk = jp = j * config.jerk_share  # what chase, merge and hold use
+        super().__init__(h, n, _Usage(h, v, a, j, n, brake_jerk=jp), v, a, jp,
+                         Synchronization.No, v * h, (v, a, j))
         self._gain = lowpass_gain(config.cutoff_hz, h)
-        reach = stop_offset(v, a, a, j) + v * h  # farther from a limit than this: always stoppable
-        self._check = _Usage(h, v, a, j, n, near=((lo + hi) / 2.0, (hi - lo) / 2.0 - reach))
+        reach = stop_offset(v, a, a, jp) + v * h  # farther from a limit: always stoppable
+        self._check = _Usage(h, v, a, j, n, near=((lo + hi) / 2.0, (hi - lo) / 2.0 - reach),
+                             brake_jerk=jp)
         self._xf = np.zeros(n)  # low-pass state
         self._tmp = np.zeros(n)
         self._out = np.zeros(n)
+        self._fast = _PassStream(self)
 
     def reset(self, q) -> None:
         """Seed with the measured position: at rest there, target there, filter there."""
         q = as_vector(q, self._n, "q", ShapingError)
+        self._fast.rows = None
         self._hist[:] = q
         self._xh[:] = q
         self._xf[:] = q
         self._out[:] = q
         self._restart()
 
+    def _flush(self) -> None:
+        if self._fast.rows is not None:
+            self._fast.flush(self)
+
     @property
     def position(self) -> np.ndarray:
         """The last command sent."""
+        self._flush()
         return self._hist[2].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        self._flush()
+        return super().velocity
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        self._flush()
+        return super().acceleration
+
+    def at_rest(self) -> bool:
+        self._flush()
+        return super().at_rest()
 
     def shape(self, q_target, cycles: int = 1) -> np.ndarray:
         """The command to send this cycle for q_target (a reused buffer, valid until next call).
@@ -567,6 +683,18 @@ class JointShaper(_Machine):
         cycles: RCI cycles since the last command (message_id - the last answered id; more than
         1 after a lost state), since the controller differentiates over that time."""
         self._check_ready("shape")
+        fast = self._fast
+        if cycles == 1 and self._mode == _PASS and self._synced >= 3 and self._k1 == 1 \
+                and self._k2 == 1 and FAST_PASS:
+            if fast.rows is None:
+                fast.start(self._xh)
+            c = fast.step(q_target)
+            if c is not None:
+                self._synced += 1
+                self._irregular += 1
+                self._out[:] = c
+                return self._out
+        self._flush()
         x = as_vector(q_target, self._n, "q_target", ShapingError)
         self._begin(cycles)
         xh = self._xh
@@ -586,6 +714,7 @@ class JointShaper(_Machine):
         """What to send when no command came: every joint brakes to a stop as fast as the limits
         allow (jerk-limited, never a jump). Call shape() again to resume."""
         self._check_ready("hold")
+        self._flush()
         self._begin(cycles)
         self._hold()
         return self._out
@@ -603,7 +732,7 @@ class JointShaper(_Machine):
         if chk.g[:5].max() > 1.0:
             return False
         c, f = self._hist[3], chk.f  # f = (v, vc, a, j) of the candidate
-        stop = c + stop_offset(f[1], f[2], self.max_acceleration, self.max_jerk)
+        stop = c + stop_offset(f[1], f[2], self.max_acceleration, self.profile_jerk)
         return not ((stop < self.q_min).any() or (stop > self.q_max).any())
 
     def _g_offsets(self, out: np.ndarray) -> bool:
@@ -633,12 +762,14 @@ class CartesianShaper(_Machine):
         self.max_velocity = spec.dp_max * k
         self.max_acceleration = spec.ddp_max * k
         self.max_jerk = spec.dddp_max * k
+        self.profile_jerk = self.max_jerk * config.jerk_share  # what chase, merge and hold use
         # Ruckig's per-axis limits: limit/sqrt(3) keeps the vector norms inside; rotation gets
         # CHART_SLACK for carrying the rates over to the re-centred chart to first order only
         slack = np.array([1.0, 1.0 - CHART_SLACK])
         per_axis = [np.repeat(lim * slack / _SQRT3, 3) for lim in
-                    (self.max_velocity, self.max_acceleration, self.max_jerk)]
-        usage = _Usage(h, self.max_velocity, self.max_acceleration, self.max_jerk, 6, block=3)
+                    (self.max_velocity, self.max_acceleration, self.profile_jerk)]
+        usage = _Usage(h, self.max_velocity, self.max_acceleration, self.max_jerk, 6, block=3,
+                       brake_jerk=self.profile_jerk)
         super().__init__(h, 6, usage, *per_axis, Synchronization.Phase,
                          np.repeat(self.max_velocity * h, 3), per_axis)
         self._gain = lowpass_gain(config.cutoff_hz, h)

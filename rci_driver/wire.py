@@ -442,7 +442,10 @@ class Layout:
                 except (TypeError, ValueError):
                     raise WireError(f"field {f.name!r}: {v!r} is not a single number") from None
             else:
-                seq = list(np.asarray(v, dtype=float).ravel()) if f.code == "d" else list(v)
+                try:
+                    seq = list(np.asarray(v, dtype=float).ravel()) if f.code == "d" else list(v)
+                except (TypeError, ValueError):
+                    raise WireError(f"field {f.name!r}: {v!r} is not {f.count} numbers") from None
                 if len(seq) != f.count:
                     raise WireError(f"field {f.name!r}: expected {f.count} values, got {len(seq)}")
                 flat.extend(seq)
@@ -598,14 +601,20 @@ def _command_of(value: int) -> Command:
         raise WireError(f"unknown command id {value} (known: 0..{len(Command) - 1})") from None
 
 
+def _header(size: int, command_id: int, command: Command) -> bytes:
+    if not isinstance(command_id, (int, np.integer)) or not 0 <= command_id <= 0xFFFFFFFF:
+        raise WireError(f"command_id {command_id!r} is not a u32 (0..{0xFFFFFFFF})")
+    return HEADER.pack(size, int(command_id), int(command))
+
+
 def encode_request(command: Command, command_id: int, **fields) -> bytes:
-    spec = COMMANDS[command]
-    return HEADER.pack(spec.request_size, command_id, int(command)) + spec.request.pack(fields)
+    spec = COMMANDS[_command_of(command)]
+    return _header(spec.request_size, command_id, command) + spec.request.pack(fields)
 
 
 def encode_reply(command: Command, command_id: int, **fields) -> bytes:
-    spec = COMMANDS[command]
-    return HEADER.pack(spec.reply_size, command_id, int(command)) + spec.reply.pack(fields)
+    spec = COMMANDS[_command_of(command)]
+    return _header(spec.reply_size, command_id, command) + spec.reply.pack(fields)
 
 
 def _decode(data, reply: bool) -> Frame:
@@ -633,11 +642,20 @@ def decode_reply(data) -> Frame:
     return _decode(data, reply=True)
 
 
+class FrameError(WireError):
+    """A TCP frame length no RCI message has; `frames` are the whole frames before it."""
+
+    def __init__(self, message: str, frames: list[bytes]) -> None:
+        super().__init__(message)
+        self.frames = frames
+
+
 class FrameReader:
     """Splits a TCP byte stream into whole frames by their `len` field (robust to split reads).
 
     `feed()` returns the complete frames now buffered. A `len` shorter than the header or longer
-    than any RCI message is a WireError: the stream cannot be resynchronised after it.
+    than any RCI message is a FrameError (a WireError) carrying the frames before it, so what is
+    served does not depend on how the stream was split: it cannot be resynchronised after it.
     """
 
     def __init__(self) -> None:
@@ -651,10 +669,9 @@ class FrameReader:
             if length < HEADER_SIZE or length > MAX_FRAME:
                 bad = bytes(self._buf[:HEADER_SIZE])
                 self._buf.clear()
-                raise WireError(
+                raise FrameError(
                     f"TCP frame length {length} outside {HEADER_SIZE}..{MAX_FRAME} "
-                    f"(starts {bad.hex()})"
-                )
+                    f"(starts {bad.hex()})", frames)
             if len(self._buf) < length:
                 break
             frames.append(bytes(self._buf[:length]))

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from helpers import REPO, ros_env
 
-from rci_driver.sim.process import SimProcess
+from rci_driver.sim.process import SimProcess, pick_endpoint
 
 PLUGINS = REPO / "test" / "plugins"
 NODE = "/rci_driver"
@@ -90,7 +90,10 @@ class NodeUnderTest:
 
     def __init__(self, model: str = "xMatePro7", params: dict | None = None,
                  plugins: bool = True, domain: int | None = None, namespace: str = "",
-                 loss_threshold: int = 20) -> None:
+                 loss_threshold: int = 20, recording: Path | None = None,
+                 sim_first: bool = True) -> None:
+        """`recording`: a folder for the node's session bag (recording on); None: off.
+        `sim_first=False`: the node starts with no controller there (start_sim() later)."""
         self.model = model
         self.ns = namespace  # e.g. "/second": topics /second/joint_states, node /second/rci_driver
         self.node_name = f"{namespace}{NODE}"
@@ -98,6 +101,8 @@ class NodeUnderTest:
         self.plugins = plugins
         self.domain = domain
         self.loss_threshold = loss_threshold
+        self.recording = recording
+        self.sim_first = sim_first
         self.sim: SimProcess | None = None
         self.proc: subprocess.Popen | None = None
         self._log = None
@@ -108,11 +113,15 @@ class NodeUnderTest:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        self.sim = SimProcess(self.model, loss_threshold=self.loss_threshold).start()
-        sim = self.sim
-        params = {"robot_address": sim.address, "robot_port": sim.port,
-                  "local_address": sim.client_address, "local_port": sim.client_port,
-                  "robot_model": self.model, "recording.enabled": False, **self.params}
+        address, port = pick_endpoint()
+        self.sim = SimProcess(self.model, address, port, loss_threshold=self.loss_threshold)
+        if self.sim_first:
+            self.sim.start()
+        params = {"robot_address": address, "robot_port": port,
+                  "local_address": "127.0.0.1", "local_port": port,
+                  "robot_model": self.model, "recording.enabled": self.recording is not None,
+                  **({"recording.folder": str(self.recording)} if self.recording else {}),
+                  **self.params}
         env = ros_env(domain=self.domain)
         paths = [str(REPO)]
         if self.plugins:
@@ -139,6 +148,10 @@ class NodeUnderTest:
         self._spin.start()
         self.wait_ready(timeout)
         return self
+
+    def start_sim(self) -> SimProcess:
+        """The controller appears (for a node started with sim_first=False)."""
+        return self.sim.start()
 
     def wait_ready(self, timeout: float) -> None:
         from rci_msgs.srv import ListControllers

@@ -232,3 +232,26 @@ def test_online_target_needs_reset():
     tgt = OnlineJointTarget(load_spec("xMate3"))
     with pytest.raises(RuntimeError, match="before reset"):
         tgt.step()
+
+
+def test_generators_keep_to_time_across_skipped_cycles():
+    """step(k) after lost or skipped states lands where k single steps would: what is sent
+    stays a sample of one smooth profile (a generator that lags would bend it)."""
+    spec = load_spec("xMatePro7")
+    goal = spec.q_min * 0.3 + spec.q_max * 0.2
+    a, b = JointMotionGenerator(spec, 0.5, goal), JointMotionGenerator(spec, 0.5, goal)
+    q0 = np.zeros(spec.n)
+    a.start(q0)
+    b.start(q0)
+    for _ in range(4):
+        qa, _ = a.step()
+    qb, _ = b.step(4)
+    np.testing.assert_array_equal(qa, qb)
+    s, t = OnlineJointTarget(spec), OnlineJointTarget(spec)
+    for x in (s, t):
+        x.reset(q0)
+        x.set_target(goal)
+    for _ in range(3):
+        qs = s.step()
+    np.testing.assert_allclose(t.step(3), qs, atol=1e-12)
+    np.testing.assert_allclose(t.velocity, s.velocity, atol=1e-12)

@@ -395,7 +395,13 @@ def test_at_connect_settings_are_applied():
         "motor_power_at_start": True, "controller": "joint_position"}, namespace="/second")
     rig.start()
     try:
-        s = rig.sim.control.status()["settings"]
+        # the node connects (and configures the controller) from its IO thread, after start
+        deadline = time.monotonic() + 10.0
+        while True:
+            s = rig.sim.control.status()["settings"]
+            if s["filters_hz"]["joint_position"] == 300.0 or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         assert np.allclose(s["collision_thresholds"], 15.0)
         assert abs(np.reshape(s["tcp"], (4, 4))[2, 3] - 0.2) < 1e-9
         assert s["filters_hz"]["joint_position"] == 300.0

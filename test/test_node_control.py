@@ -45,13 +45,9 @@ def rig():
 @pytest.fixture(autouse=True)
 def fresh(rig):
     """Each test starts with no controller, no errors, motors on, the initial pose."""
-    try:
-        rig.call(Trigger, "stop_move")
-    except TimeoutError as e:
-        raise AssertionError(f"{e}; node output:\n{rig.output()[-3000:]}") from None
-    rig.sim.control.release_estop()
-    rig.sim.control.reset(motors_on=True)
-    wait_for(lambda s: not s["errors"] and s["motor_on"], rig)
+    from fault_support import reset
+
+    reset(rig)
     yield
 
 
@@ -379,3 +375,34 @@ def test_recovery_after_collision(rig):
     s = status(rig)
     assert not s["errors"] and s["motor_on"] and s["moving"]
     rig.controller_state.wait(lambda m: m.name == "joint_position" and m.status == "running")
+
+
+def test_soft_joint_limits_clamp_the_streamed_targets(rig):
+    """SetJointLimit with auto_limit: the node's shaper clamps every command into the new soft
+    limits (the robot would raise a limit bit for a command beyond them)."""
+    from rci_driver.spec import load_spec
+
+    spec = load_spec("xMatePro7")
+    q0 = np.array(status(rig)["q"])
+    upper, lower = spec.q_max.copy(), spec.q_min.copy()
+    original = upper.copy()
+    upper[0] = q0[0] + 0.1
+    r = rig.call(S.SetJointLimit, "set_joint_limit", upper=upper.tolist(),
+                 lower=lower.tolist(), auto_limit=True)
+    assert r.success, r.message
+    pub = rig.publisher(Float64MultiArray, "~/joint_position/command")
+    time.sleep(0.5)  # discovery
+    try:
+        switch(rig, "joint_position")
+        target = q0.copy()
+        target[0] += 0.3  # beyond the soft limit
+        pub.publish(Float64MultiArray(data=target.tolist()))
+        s = wait_for(lambda s: abs(s["q"][0] - upper[0]) < 2e-3 and abs(s["dq"][0]) < 1e-3,
+                     rig, timeout=8.0, what="joint 1 at its soft limit")
+        assert not s["errors"] and s["moving"], s["errors"]
+        assert s["q"][0] <= upper[0] + 1e-4
+    finally:
+        rig.call(Trigger, "stop_move")
+        r = rig.call(S.SetJointLimit, "set_joint_limit", upper=original.tolist(),
+                     lower=lower.tolist(), auto_limit=False)
+        assert r.success, r.message

@@ -206,20 +206,15 @@ def test_spoofed_states_are_dropped_and_counted(robot, sim):
 
 
 def test_malformed_datagrams_from_the_controller_address_are_counted(robot, sim):
-    bad = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    bad.bind((sim.address, 0))  # the controller's IP: passes the source check
     bad_mode = bytearray(W.encode(W.new_state()))
     bad_mode[-2] = 9  # controller_mode out of range
-    try:
-        for data in (b"\x00" * 100, bytes(W.STATE_SIZE + 10), bytes(bad_mode)):
-            bad.sendto(data, robot.udp.local)
-        time.sleep(0.02)
-        s = robot.read_state()
-        assert W.ControllerMode(s.controller_mode)  # a valid state came through
-        assert robot.udp_stats.malformed == 3
-        assert "controller_mode" in robot.udp_stats.last_malformed
-    finally:
-        bad.close()
+    for data in (b"\x00" * 100, bytes(W.STATE_SIZE + 10), bytes(bad_mode)):
+        sim.control.send_raw(data)  # from the controller's address and port: passes the check
+    time.sleep(0.02)
+    s = robot.read_state()
+    assert W.ControllerMode(s.controller_mode)  # a valid state came through
+    assert robot.udp_stats.malformed == 3
+    assert "controller_mode" in robot.udp_stats.last_malformed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -265,13 +260,11 @@ def test_start_move_times_out_when_the_modes_never_show(robot, sim):
     idle = W.new_state()
     idle["controller_mode"] = W.ControllerMode.OTHER
     idle["robot_mode"] = W.RobotMode.IDLE
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sender.bind((sim.address, 0))
     stop = threading.Event()
 
-    def stream():
+    def stream():  # from the controller's address and port (the only source accepted)
         while not stop.wait(0.002):
-            sender.sendto(W.encode(idle), robot.udp.local)
+            sim.control.send_raw(W.encode(idle))
 
     t = threading.Thread(target=stream)
     t.start()
@@ -282,7 +275,6 @@ def test_start_move_times_out_when_the_modes_never_show(robot, sim):
     finally:
         stop.set()
         t.join()
-        sender.close()
     robot.stop_move()
     robot.udp.drain()
     # no state at all (the stream is still paused): a different error, naming what is missing

@@ -68,7 +68,9 @@ def test_big_step_is_smooth_within_limits_and_converges(model, cutoff):
     target[-1] = spec.q_max[-1] + 1.0  # beyond the limit: clamped to the soft limit
     out = drive(sh, q0, [target] * 5000)
     r = assert_safe(sh, out)
-    # time-optimal: it does go to the limits (filtered, the step's tail is merged with 95 %)
+    # time-optimal: it does go to the limits (filtered, the step's tail is merged with 95 %);
+    # its profile brakes with jerk_share of the jerk limit (headroom for a dropped command)
+    r = r / np.array([1.0, 1.0, sh.config.jerk_share])
     assert (r > (0.99 if cutoff == 1000.0 else 0.94)).all(), r
     want = np.minimum(target, sh.q_max)
     np.testing.assert_allclose(out[-1], want, atol=1e-12)
@@ -549,3 +551,113 @@ def test_torque_is_clamped_rate_limited_and_held_to_zero():
     assert (np.abs(np.diff(held, axis=0)) <= 0.9 * spec.dtau_max * H * TOL).all()
     with pytest.raises(ShapingError, match=r"tau\[4\] is nan"):
         sh.shape([0, 0, 0, 0, math.nan, 0, 0])
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(segments=segments, model=st.sampled_from(MODELS), cutoff=st.sampled_from([1000.0, 80.0]),
+       seed=st.integers(0, 2**16))
+def test_fast_pass_decides_as_the_numpy_path(segments, model, cutoff, seed):
+    """JointShaper's float fast path (_PassStream) must send exactly what the general path
+    sends, cycle by cycle, through steps, holds, lost cycles, near-limit runs and reads."""
+    import rci_driver.shaping as shaping
+
+    spec = load_spec(model)
+    cfg = ShapingConfig(cutoff_hz=cutoff)
+    fast, slow = JointShaper(spec, cfg), JointShaper(spec, cfg)
+    rng = np.random.default_rng(seed)
+    mid, half = (spec.q_max + spec.q_min) / 2, (spec.q_max - spec.q_min) / 2
+    q = mid + 0.3 * half
+    fast.reset(q)
+    slow.reset(q)
+    last = q
+
+    def both(call, *args):
+        a = getattr(fast, call)(*args).copy()
+        shaping.FAST_PASS = False
+        try:
+            b = getattr(slow, call)(*args).copy()
+        finally:
+            shaping.FAST_PASS = True
+        np.testing.assert_array_equal(a, b)
+        assert fast.mode == slow.mode
+        return a
+
+    for kind, length, u in segments:
+        if kind == "hold":
+            for _ in range(length):
+                last = both("hold")
+            continue
+        w = rng.uniform(1.0, 8.0, spec.n)
+        amp = 0.7 * np.minimum.reduce([fast.max_velocity / w, fast.max_acceleration / w**2,
+                                       fast.max_jerk / w**3])
+        for k in range(length):
+            if kind == "step":
+                x = mid + 1.2 * u * half  # may lie beyond the soft limits
+            else:
+                x = last + u * amp * np.sin(w * k * H) * (3.0 if kind == "fast" else 1.0)
+                if kind == "noise":
+                    x = x + rng.normal(0.0, 1e-3, spec.n)
+            cycles = 2 if rng.random() < 0.01 else 1
+            out = both("shape", list(x) if k % 2 else x, cycles)
+            if rng.random() < 0.02:  # readers in the middle of a fast run see the same state
+                np.testing.assert_array_equal(fast.position, slow.position)
+                np.testing.assert_array_equal(fast.velocity, slow.velocity)
+                assert fast.at_rest() == slow.at_rest()
+        last = out
+    with pytest.raises(ShapingError, match=r"q_target\[1\]"):
+        bad = np.array(last)
+        bad[1] = np.nan
+        fast.shape(bad)
+
+
+def test_a_smooth_stream_runs_on_the_fast_pass():
+    spec = load_spec("xMatePro7")
+    sh = JointShaper(spec)
+    q0 = np.zeros(spec.n)
+    drive(sh, q0, smooth_stream(sh, q0, 200, 0.5))
+    assert sh.mode == "pass" and sh._fast.rows is not None  # the float path carried it
+    sh.hold()
+    assert sh._fast.rows is None  # and handed its state back to the general path
+
+
+def drop_some(spec, sh, targets, seed: int):
+    """Shape `targets`, but let the controller drop single commands now and then (late ones:
+    it keeps only the answer to its newest state). Its checks over what it executed, and the
+    executed (ids, commands)."""
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(targets[0], dtype=float)
+    sh.reset(q0)
+    chk = controller_checks(spec, q0)
+    dropped = False
+    ids, sent = [], []
+    for cid, x in enumerate(targets, 1):
+        out = sh.shape(x)
+        if not dropped and rng.random() < 0.05:
+            dropped = True
+            continue
+        dropped = False
+        problem = chk.joint_motion(out, cid)
+        if problem is not None:
+            return problem, None
+        ids.append(cid)
+        sent.append(out.copy())
+    return None, (np.array(ids) * H, np.array(sent))
+
+
+@pytest.mark.parametrize("model", ["xMatePro7", "xMate3"])
+def test_a_dropped_command_cannot_trip_the_jerk_check(model):
+    """The controller's jerk is the divided difference over the intervals it spans, so the
+    samples of a time-optimal S-curve pass with commands missing; da / (mean of the last two
+    dt) would read up to 4/3 of the true jerk there (negative control)."""
+    spec = load_spec(model)
+    q0 = 0.3 * spec.q_min
+    steps = [q0] * 5 + [0.3 * spec.q_max] * 1500 + [q0] * 1500  # time-optimal chases
+    worst = 0.0
+    for seed in range(3):
+        problem, (t, q) = drop_some(spec, JointShaper(spec, OFF), steps, seed)
+        assert problem is None
+        v = np.diff(q, axis=0) / np.diff(t)[:, None]
+        a = np.diff(v, axis=0) / ((t[2:] - t[:-2]) / 2)[:, None]
+        j_mean2 = np.diff(a, axis=0) / ((t[3:] - t[1:-2]) / 2)[:, None]
+        worst = max(worst, float((np.abs(j_mean2) / (0.9 * spec.dddq_max)).max()))
+    assert worst > 1.0  # the other estimator would have tripped

@@ -19,7 +19,14 @@ from ruckig import Result
 
 from rci_driver import wire
 from rci_driver.loop import OutputKind
-from rci_driver.motion import DEFAULT_MARGIN, check_speed_factor, make_ruckig, set_rest
+from rci_driver.motion import (
+    DEFAULT_MARGIN,
+    advance,
+    check_speed_factor,
+    cycles_of,
+    make_ruckig,
+    set_rest,
+)
 
 from .base import (
     CommandTopic,
@@ -62,9 +69,8 @@ class OnlineCartesianTarget:
         inp.target_position = [*T[:3, 3], *w]
         self._result = Result.Working
 
-    def step(self) -> np.ndarray:
-        self._result = self._otg.update(self._inp, self._out)
-        self._out.pass_to_input(self._inp)
+    def step(self, cycles: int = 1) -> np.ndarray:
+        self._result = advance(self._otg, self._inp, self._out, cycles)
         p = self._out.new_position
         T = self._pose
         T[:3, :3] = self._R @ pin.exp3(np.array(p[3:]))
@@ -98,7 +104,7 @@ class CartesianPose(ControllerPlugin):
         v = self.new_setpoint()
         if v is not None and v.size == 16:
             self.target.set_target(v.reshape(4, 4))
-        return self.target.step()
+        return self.target.step(cycles_of(dt, self.spec.cycle_time))
 
     @classmethod
     def pose_topic(cls, ctx: TopicContext, topic: str, what: str) -> CommandTopic:

@@ -16,7 +16,7 @@ import numpy as np
 from rci_driver import wire
 from rci_driver.errors import ArgumentError
 from rci_driver.loop import OutputKind
-from rci_driver.motion import OnlineJointTarget
+from rci_driver.motion import OnlineJointTarget, cycles_of
 
 from .base import (
     CommandTopic,
@@ -92,7 +92,7 @@ class JointPosition(ControllerPlugin):
         v = self.new_setpoint()
         if v is not None and v.size == self.spec.n:
             self.target.set_target(v)
-        return self.target.step()
+        return self.target.step(cycles_of(dt, self.spec.cycle_time))
 
     @classmethod
     def command_topics(cls, ctx: TopicContext) -> list[CommandTopic]:

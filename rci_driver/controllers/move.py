@@ -14,7 +14,7 @@ import numpy as np
 
 from rci_driver import wire
 from rci_driver.loop import MotionFinished, OutputKind
-from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
+from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, cycles_of
 
 from .base import ControllerPlugin
 
@@ -35,7 +35,7 @@ class MoveJoints(ControllerPlugin):
         self.generator.start(state.q.copy())
 
     def update(self, state, dt):
-        q, done = self.generator.step()
+        q, done = self.generator.step(cycles_of(dt, self.spec.cycle_time))
         return MotionFinished(q) if done else q
 
 
@@ -59,6 +59,6 @@ class MoveCartesian(ControllerPlugin):
         self.generator.start(state.toolTobase_pos_m.copy())
 
     def update(self, state, dt):
-        pose, done = self.generator.step()
+        pose, done = self.generator.step(cycles_of(dt, self.spec.cycle_time))
         out = (pose, self.psi) if self.psi is not None else pose
         return MotionFinished(out) if done else out

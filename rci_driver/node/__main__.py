@@ -20,6 +20,7 @@ from rci_driver.errors import ArgumentError, RciError
 from rci_driver.spec import load_spec
 
 from . import params as P
+from .recording_bridge import SessionLog
 
 
 def declare(node: Node) -> tuple[dict, dict, dict]:
@@ -103,7 +104,7 @@ def on_set(node: Node, plugins: dict, driver_ref: list):
 def main(args=None) -> int:
     rclpy.init(args=args)
     node = Node(P.NODE_NAME)
-    log = node.get_logger()
+    log = SessionLog.install(node)  # keeps its lines for the session bag (recording_bridge)
     executor = SingleThreadedExecutor()
     driver = None
     code = 0

@@ -42,12 +42,14 @@ class Actions:
         self.d = driver
         self.executor = executor
         node = driver.node
+        record = driver.bag.action  # the callback unchanged, or recording goal and result
         self.servers = [
-            ActionServer(node, MoveJoints, "~/move_joints", self._execute(self._move_joints),
+            ActionServer(node, MoveJoints, "~/move_joints",
+                         record("~/move_joints", self._execute(self._move_joints)),
                          goal_callback=lambda g: GoalResponse.ACCEPT,
                          cancel_callback=lambda g: CancelResponse.ACCEPT),
             ActionServer(node, MoveCartesian, "~/move_cartesian",
-                         self._execute(self._move_cartesian),
+                         record("~/move_cartesian", self._execute(self._move_cartesian)),
                          goal_callback=lambda g: GoalResponse.ACCEPT,
                          cancel_callback=lambda g: CancelResponse.ACCEPT),
         ]
@@ -83,7 +85,7 @@ class Actions:
                                    spec.q_max, "rad")
             sf = speed_factor(gh.request.speed_factor)
             state = d.state()
-            sf = joint_move_speed(d.model(), state.q.copy(), goal, sf)  # TCP inside dp_max
+            sf = joint_move_speed(d.robot.model, state.q.copy(), goal, sf)  # TCP inside dp_max
             plan = JointMotionGenerator(spec, sf, goal)
             plan.start(state.q.copy())
         except (RciError, ValueError) as e:
@@ -126,11 +128,11 @@ class Actions:
             psi = elbow if math.isfinite(elbow) else None
             state = d.state()
             try:
-                d.model().ik(T, state.q.copy(), psi=psi)
+                d.robot.model.ik(T, state.q.copy(), psi=psi)
             except IKError as e:
                 raise ArgumentError("target", "pose", "a reachable pose",
                                     detail=f"is not reachable: {e}") from None
-            sf = cartesian_move_speed(d.model(), state.q.copy(), T, sf, psi)  # joints in limits
+            sf = cartesian_move_speed(d.robot.model, state.q.copy(), T, sf, psi)  # joints in limits
             plan = CartesianMotionGenerator(spec, sf, T)
             plan.start(state.toolTobase_pos_m.copy())
         except (RciError, ValueError) as e:
@@ -145,7 +147,7 @@ class Actions:
         def reached(state):
             M = state.toolTobase_pos_m
             dp = float(np.linalg.norm(M[:3, 3] - T[:3, 3]))
-            dr = float(np.linalg.norm(d.model().pose_error(T, M)[3:]))
+            dr = float(np.linalg.norm(d.robot.model.pose_error(T, M)[3:]))
             ok = dp <= POSITION_TOLERANCE and dr <= ROTATION_TOLERANCE
             return ok, f"{dp * 1e3:.3g} mm and {dr:.3g} rad from the target"
 

@@ -3,7 +3,8 @@
 Levels: link WARN below 95 % success (the robot's control_command_success_rate and ours, the
 lower of the two), ERROR below 90 %, ERROR when no state arrives; robot ERROR with error bits set
 or a safety stop held; real-time WARN without SCHED_FIFO or a PREEMPT_RT kernel; controller
-ERROR when it failed, WARN when commands were dropped since the last report.
+ERROR when it failed, WARN when commands were dropped since the last report; recording ERROR
+when writing the bag failed, WARN when the recorder dropped messages since the last report.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class Inputs:
     tcp_requests: int
     hardware_id: str = ""
     published: dict = field(default_factory=dict)  # messages published per state topic
+    recording: dict | None = None  # SessionBag.status(); None: no recording status
 
 
 def _kv(values: dict) -> list[KeyValue]:
@@ -80,8 +82,10 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
     out = []
     # -- link ---------------------------------------------------------------------------------
     if st is None or not st["connected"]:
-        out.append(_status("link", ERROR, "no RobotState from the controller (check the HMI's "
-                           "PC address and port, the cable, RCI enabled)", {}, hw))
+        tcp = "TCP connected" if inp.tcp_connected else "TCP not connected either (retrying)"
+        out.append(_status("link", ERROR, "not connected: no RobotState from the controller "
+                           f"(check the HMI's PC address and port, the cable, RCI enabled); {tcp}",
+                           {"tcp connected": inp.tcp_connected}, hw))
     else:
         rate = link_rate(inp)
         p = [f"{v * 1e3:.3f}" for v in st["response"]]
@@ -93,7 +97,11 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "response max (ms)": p[3], "motion cycles": mon.cycles, "missed cycles": mon.missed,
             "longest miss run": mon.longest_run, "resends": int(st["resends"]),
             "late controller outputs": int(st["late"]),
+            "stale states skipped": int(st["stale"]),  # duplicated or reordered datagrams
+            "states passed over": int(st["skipped"]),  # queued behind a newer one
             "rejected datagrams": int(st["udp_rejected"] + st["udp_malformed"]),
+            "rejected sources": int(st["udp_rejected"]),  # spoofed: not the controller's
+            "malformed datagrams": int(st["udp_malformed"]),  # from it, but not a RobotState
             "states received": int(st["udp_received"]),
             "tcp connected": inp.tcp_connected, "tcp requests": inp.tcp_requests,
             **{f"published {k}": v for k, v in inp.published.items()},
@@ -107,7 +115,8 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
         else:
             level, message = OK, f"success rate {rate:.1%}"
         if not inp.tcp_connected:
-            level, message = ERROR, "TCP connection lost: commands and services cannot work"
+            level, message = ERROR, ("not connected over TCP (reconnecting): commands and "
+                                     "services cannot work")
         out.append(_status("link", level, message, values, hw))
     # -- robot --------------------------------------------------------------------------------
     if st is not None and st["t_state"]:
@@ -125,7 +134,9 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "message_id": int(s["message_id"]),
         }
         if errors:
-            level, message = ERROR, "error bits: " + ", ".join(errors) + " (call error_recovery)"
+            held = f"; safety stop {stop_name} held" if stop not in (None, 0) else ""
+            level, message = ERROR, ("error bits: " + ", ".join(errors) + held
+                                     + " (call error_recovery)")
         elif stop not in (None, 0):
             level, message = ERROR, f"safety stop {stop_name} held"
         else:
@@ -150,7 +161,25 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
         level = OK
         message = f"{inp.controller or 'none'} {inp.controller_status}"
     out.append(_status("controller", level, message, values, hw))
+    if inp.recording is not None:
+        out.append(recording(inp.recording, hw))
     return out
+
+
+def recording(rec: dict, hw: str) -> DiagnosticStatus:
+    """The session bag: ERROR when writing failed, WARN when writes were dropped (queue
+    full) since the last report."""
+    if not rec.get("enabled"):
+        return _status("recording", OK, "off (recording.enabled is false)", {}, hw)
+    values = {k: v for k, v in rec.items() if k not in ("enabled", "dropped since last")}
+    if rec["error"]:
+        level, message = ERROR, f"writing the bag failed: {rec['error']}"
+    elif rec["dropped since last"]:
+        level, message = WARN, (f"{rec['dropped since last']} message(s) dropped: the "
+                                "recorder's queue was full")
+    else:
+        level, message = OK, f"recording to {rec['path']}"
+    return _status("recording", level, message, values, hw)
 
 
 def array(stamp, inp: Inputs) -> DiagnosticArray:

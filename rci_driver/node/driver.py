@@ -12,7 +12,6 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -32,10 +31,12 @@ from .commands import CommandRouter
 from .manager import ControllerManager
 from .params import RATES
 from .publishers import StatePublisher
+from .recording_bridge import SessionBag, SessionLog
 from .services import Services
 from .status import StatusReader
 
 LOG_CAPACITY = 16384  # cycles of the loop's log ring (16 s at 1 kHz)
+RECONNECT_FIRST, RECONNECT_MAX = 0.25, 4.0  # s between TCP connection attempts, doubling
 
 
 def latched_qos() -> QoSProfile:
@@ -48,7 +49,7 @@ class Driver:
                  controller_values) -> None:
         self.node = node
         self.cfg = cfg
-        self.log = node.get_logger()
+        self.log = SessionLog.install(node)  # its lines go into the bag too
         self.plugins = plugins
         self.plugin_params = plugin_params
         self.controller_values = controller_values  # name -> current ROS parameter values
@@ -62,13 +63,12 @@ class Driver:
         self.dropped = 0
         self._dropped_reported = 0
         self.last_drop = ""
-        self._model = None
-        self._tcp_pose = np.eye(4)
         self._closed = threading.Event()
         self._io_lock = threading.Lock()
         self.rtp = None
         self.robot = None
         try:
+            self.bag = self._start_recorder()  # first: the bag gets the start-up too
             self._connect()
             self._build(executor)
         except BaseException:
@@ -84,7 +84,9 @@ class Driver:
         self.rtp = RealtimeProcess(c["robot_model"], c["robot_address"], c["robot_port"],
                                    c["local_address"], c["local_port"], c["realtime.priority"],
                                    None if cpu < 0 else cpu, LOG_CAPACITY, loop,
-                                   preload=tuple(p.factory for p in self.plugins.values()))
+                                   preload=tuple(p.factory for p in self.plugins.values()),
+                                   source_port=None if c["state_source_port"] < 0
+                                   else c["state_source_port"])
         self.realtime = self.rtp.start()
         rt = self.realtime
         sched = f"SCHED_FIFO {rt['priority']}" if rt["fifo"] else "normal"
@@ -95,14 +97,41 @@ class Driver:
         else:
             self.log.info(text)
         self.reader = StatusReader(self.rtp)
+        # The node comes up whether or not the controller is there; the IO thread connects
+        # (and reconnects) with backoff, and configures the controller once it answers.
         self.robot = Robot(c["robot_address"], c["robot_port"], model=c["robot_model"],
                            tcp_timeout=c["tcp_timeout"], state_timeout=c["state_timeout"],
-                           state_source=self.reader.state)
+                           state_source=self.reader.state, wait_for_controller=False)
+        self._backoff = RECONNECT_FIRST
+        self._configured = False  # at_connect, motor power and the initial controller done
+
+    def _on_connected(self) -> bool:
+        """TCP is (again) up: send the at_connect settings (a reboot reset them); the first
+        time also the motor power and the initial controller. False: try again later."""
+        c = self.cfg
         self.log.info(f"connected to the {c['robot_model']} at {c['robot_address']}:"
                       f"{c['robot_port']} (state on {c['local_address']}:{c['local_port']})")
-        self._apply_at_connect()
-        if c["motor_power_at_start"]:
-            self.robot.set_motor_power(True)
+        first = not self._configured
+        try:
+            if self.state() is None:
+                self.robot.read_state()  # waits state_timeout; raises with what to check
+            if not self.manager.running:
+                self._apply_at_connect()
+            if first and c["motor_power_at_start"]:
+                self.robot.set_motor_power(True)
+            self._configured = True
+        except RciError as e:
+            self.log.error(f"configuring the controller after connecting: {e}",
+                           throttle_duration_sec=10.0)
+            return False
+        name = c["controller"]
+        if first and name:
+            try:
+                _, what = self.manager.switch(name, self.controller_values(name))
+                self.log.info(what)
+            except (RciError, ValueError) as e:
+                self.log.error(f"initial controller {name!r} not started: {e}")
+        return True
 
     def _apply_at_connect(self) -> None:
         c, r = self.cfg, self.robot
@@ -118,7 +147,6 @@ class Driver:
 
             T = xyz_quat_to_pose(c[a + "tcp.position"], c[a + "tcp.orientation"])
             r.set_coor(T)
-            self._tcp_pose = T
         if c[a + "load.apply"]:
             r.set_load(c[a + "load.mass"], c[a + "load.center"], c[a + "load.inertia"])
         if c[a + "filters.apply"]:
@@ -129,10 +157,11 @@ class Driver:
 
     def _build(self, executor) -> None:
         node = self.node
-        self.pub_controller = node.create_publisher(ControllerState, "controller_state", 10)
-        self.pub_io = node.create_publisher(IOState, "io", 10)
-        self.pub_safety = node.create_publisher(String, "safety_stop", latched_qos())
-        self.pub_diag = node.create_publisher(DiagnosticArray, "diagnostics", 10)
+        publisher = self.bag.publisher  # node.create_publisher, recorded when recording is on
+        self.pub_controller = publisher(ControllerState, "controller_state", 10)
+        self.pub_io = publisher(IOState, "io", 10)
+        self.pub_safety = publisher(String, "safety_stop", latched_qos())
+        self.pub_diag = publisher(DiagnosticArray, "diagnostics", 10)
         self.manager = ControllerManager(self.robot, self.rtp, self.plugins, self.state,
                                          self.publish_controller_state,
                                          lambda t: self.log.error(t))
@@ -140,43 +169,31 @@ class Driver:
                   "fc": self.cfg["fc_frame"]}
         self.publisher = StatePublisher(node, self.rtp, self.spec.model, self.joint_names,
                                         frames, self.rates, latched_qos(), self.publish_periodic,
-                                        lambda: (self.motor_power, self.safety_stop),
-                                        self._error_onset)
+                                        lambda: (self.motor_power, self.safety_stop,
+                                                 self.robot.tcp.connected),
+                                        self._error_onset, create_publisher=publisher)
         self.commands = CommandRouter(self)
         self.services = Services(self, executor)
         self.actions = Actions(self, executor)
         self._io_thread = threading.Thread(target=self._io_loop, name="rci-io", daemon=True)
-        self._poll_status()
+        if self.robot.tcp.connected:
+            self._poll_status()
         self.publish_controller_state()
-        self.recorder = self._start_recorder()
-        self.publisher.recorder = self.recorder
+        self.publisher.recorder = self.bag.recorder
         self.publisher.start()
+        if self.robot.tcp.connected:  # configure before serving, as long as it answers
+            deadline = time.monotonic() + 5.0
+            while not self._on_connected() and self.robot.tcp.connected and \
+                    time.monotonic() < deadline:
+                time.sleep(0.2)  # e.g. its first state not there yet; then the IO thread retries
+        else:
+            self.log.warn(f"the controller at {self.cfg['robot_address']}:"
+                          f"{self.cfg['robot_port']} does not answer yet; retrying with backoff")
         self._io_thread.start()
-        name = self.cfg["controller"]
-        if name:
-            try:
-                _, what = self.manager.switch(name, self.controller_values(name))
-                self.log.info(what)
-            except (RciError, ValueError) as e:
-                self.log.error(f"initial controller {name!r} not started: {e}")
 
     # -- shared helpers -------------------------------------------------------------------------
     def state(self) -> wire.RobotState | None:
         return self.reader.state()
-
-    def model(self):
-        """A RobotModel with the current TCP (node side: IK checks of Cartesian goals)."""
-        if self._model is None:
-            from rci_driver.model import RobotModel
-
-            self._model = RobotModel(self.spec)
-            self._model.set_tcp(self._tcp_pose)
-        return self._model
-
-    def model_tcp(self, T) -> None:
-        self._tcp_pose = np.asarray(T, dtype=float)
-        if self._model is not None:
-            self._model.set_tcp(self._tcp_pose)
 
     def drop(self, why: str) -> None:
         self.dropped += 1
@@ -204,14 +221,14 @@ class Driver:
 
     def _io_loop(self) -> None:
         while not self._closed.is_set():
+            if not (self.robot.tcp.connected and self._configured):
+                self._reconnect()
+                continue
             rate = self.rates.get("io_rate", 0.0)
             if rate <= 0:
                 self._closed.wait(0.1)
                 continue
             t0 = time.monotonic()
-            if not self.robot.tcp.connected:
-                self._reconnect()
-                continue
             try:
                 self._poll_status()
                 self.publish_io()
@@ -224,13 +241,21 @@ class Driver:
             self._closed.wait(max(0.0, t0 + 1.0 / rate - time.monotonic()))
 
     def _reconnect(self) -> None:
-        """The controller closed TCP (a reboot, a cable): try again once a second."""
+        """No TCP connection (not there at start, a reboot, a cable): try again, waiting
+        RECONNECT_FIRST s after the first failure, doubling up to RECONNECT_MAX."""
         try:
-            self.robot.reconnect()
-            self.log.info("TCP connection to the controller restored")
+            if not self.robot.tcp.connected:
+                self.robot.reconnect()
+            ok = self._on_connected()
         except RciError as e:
-            self.log.warn(f"TCP connection lost; retrying: {e}", throttle_duration_sec=10.0)
-            self._closed.wait(1.0)
+            self.log.warn(f"not connected to the controller; retrying every <= "
+                          f"{RECONNECT_MAX:g} s: {e}", throttle_duration_sec=10.0)
+            ok = False
+        if ok:
+            self._backoff = RECONNECT_FIRST
+            return
+        self._closed.wait(self._backoff)
+        self._backoff = min(2.0 * self._backoff, RECONNECT_MAX)
 
     def io_output(self, index: int, state: bool) -> None:
         with self._io_lock:
@@ -283,7 +308,7 @@ class Driver:
             last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
             tcp_requests=self.robot.tcp._command_id,
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
-            published=dict(p.published))
+            published=dict(p.published), recording=self.bag.status())
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))
         ls = LinkStatistics()
@@ -291,19 +316,21 @@ class Driver:
         p.pub["link_statistics"].publish(diagnostics.link_statistics(ls, inp))
         self.publish_controller_state()
 
-    def _start_recorder(self):
+    def _start_recorder(self) -> SessionBag:
         """One bag per session (recording.folder/<timestamp>_rci_driver/): the loop's every
-        cycle (state, command, response time), the parameters and the robot model."""
+        cycle (state, command, response time), the parameters, the robot model, and through
+        the SessionBag every published message, service call, action goal and log line."""
         if not self.cfg["recording.enabled"]:
-            return None
+            return SessionBag(self.node, None)
         from rci_driver.recording import Recorder
 
         rec = Recorder(self.cfg["recording.folder"], session_name="rci_driver",
                        model=self.spec.model, frame_id=self.cfg["base_frame"])
         rec.write_parameters({k: v for k, v in self.cfg.items()})
         rec.write_robot_model(self.spec)
+        bag = SessionBag(self.node, rec)
         self.log.info(f"recording to {rec.path}")
-        return rec
+        return bag
 
     # -- shutdown -------------------------------------------------------------------------------
     def close(self) -> None:
@@ -315,10 +342,10 @@ class Driver:
                     obj.close()
                 except Exception as e:  # noqa: BLE001 - close the rest anyway
                     self.log.error(f"closing {part}: {e}")
-        recorder = getattr(self, "recorder", None)
-        if recorder is not None:
+        bag = getattr(self, "bag", None)
+        if bag is not None and bag.recorder is not None:
             try:
-                self.log.info(f"recording closed: {recorder.close()}")
+                self.log.info(f"recording closed: {bag.close()}")
             except Exception as e:  # noqa: BLE001 - the bag keeps what was written
                 self.log.error(f"closing the recording: {e}")
         if self.rtp is not None:

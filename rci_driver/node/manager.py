@@ -119,10 +119,14 @@ class ControllerManager:
                 self.robot.stop_move()  # the motion ended: leave real-time mode
             except RciError as e:
                 self.log(f"StopMove after '{ev[1]}' {kind}: {e}")
+            if kind == "failed":
+                ev = (*ev[:2], ev[2] + self._safety_stop_note(), *ev[3:])
             with self._cond:
                 if kind == "failed":
                     self.status, self.message = FAILED, ev[2]
-                    if ev[3]:  # the robot's error bits stopped it: error_recovery restores it
+                    if ev[3] or (len(ev) > 4 and ev[4]):
+                        # the robot (error bits, motors off, the link) stopped it, not the
+                        # controller: error_recovery restores it
                         target = (self.restore_after_move if self.move_active
                                   else (self.current, self.params))
                         self.recovery = Recovery(True, *(target or (None, None)))
@@ -141,6 +145,17 @@ class ControllerManager:
                 self._replies += 1
                 self._last_reply = ev
                 self._cond.notify_all()
+
+    def _safety_stop_note(self) -> str:
+        """' (ESTOP held; motors off)': what the robot shows after a failure, in words."""
+        try:
+            stop = self.robot.get_safety_stop_state()
+            power = self.robot.get_motor_state()
+        except RciError:
+            return ""
+        notes = [] if stop == wire.SafetyStopState.NONE else [f"{stop.name} held"]
+        notes += [] if power else ["motors off"]
+        return f" ({'; '.join(notes)})" if notes else ""
 
     def terminal_count(self) -> int:
         with self._cond:
@@ -163,8 +178,9 @@ class ControllerManager:
     def check_can_move(self, what: str) -> None:
         """Refuse (nothing sent) when the arm cannot move: errors set, motors off, stop held."""
         state = self.read_state()
-        if state is None:
-            raise Refused(f"{what}: no RobotState from the controller")
+        st = self._reader.read()
+        if state is None or st is None or not st["connected"]:
+            raise Refused(f"{what}: not connected (no RobotState from the controller)")
         errors = state.error_names
         if errors:
             raise Refused(f"{what}: error bits are set ({', '.join(errors)}); call "

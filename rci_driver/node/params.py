@@ -10,11 +10,14 @@ ConfigError naming the parameter, its value and what is allowed.
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import yaml
 
+from rci_driver import validate
 from rci_driver.controllers.base import ParameterSpec as P
+from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import ArgumentError
 from rci_driver.spec import MODELS, load_spec
 
@@ -41,6 +44,8 @@ SCHEMA: dict[str, P] = {
     "robot_port": P(int, None, 1, 65535, "RCI TCP port (and the controller's UDP port)"),
     "local_address": P(str, None, description="local address the state arrives on"),
     "local_port": P(int, None, 1, 65535, "local UDP port the controller streams to"),
+    "state_source_port": P(int, None, -1, 65535, "UDP port RobotState must come from: -1 the "
+                           "controller's port, 0 any port of its address"),
     "robot_model": P(str, None, description="robot model", choices=MODELS),
     "tcp_timeout": P(float, None, 0.1, 30.0, "TCP reply timeout", unit="s"),
     "state_timeout": P(float, None, 0.1, 60.0, "first-state timeout", unit="s"),
@@ -140,7 +145,25 @@ def check(values: dict[str, Any]) -> dict[str, Any]:
     if len(inertia) not in (3, 9):
         raise ConfigError(f"parameter at_connect.load.inertia has {len(inertia)} values; allowed: "
                           "3 (diagonal) or 9 (row-major 3x3) kg m^2")
+    _check_together(out, spec)
     return out
+
+
+def _check_together(out: dict[str, Any], spec) -> None:
+    """What one value's range cannot say: a unit TCP quaternion, a physical payload inertia
+    (else the node would only fail at connect, with exit status 1 instead of 2)."""
+    a = "at_connect."
+    xyz = SimpleNamespace(**dict(zip("xyz", out[a + "tcp.position"], strict=True)))
+    quat = SimpleNamespace(**dict(zip("xyzw", out[a + "tcp.orientation"], strict=True)))
+    try:
+        pose_matrix(a + "tcp", xyz, quat)
+    except ArgumentError as e:
+        raise ConfigError(f"parameter {e}") from None
+    try:
+        validate.load(spec, out[a + "load.mass"], out[a + "load.center"],
+                      out[a + "load.inertia"])
+    except ArgumentError as e:
+        raise ConfigError(f"parameter {a}load.{e}") from None
 
 
 def check_rate(name: str, value) -> float:

@@ -35,8 +35,10 @@ STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 class StatePublisher:
     def __init__(self, node, rtp, model: str, joint_names: list[str], frames: dict,
                  rates: dict[str, float], qos_latched, diagnostics_cb: Callable[[], None],
-                 tcp_status: Callable[[], tuple[bool | None, int | None]],
-                 on_error_onset: Callable[[], None]) -> None:
+                 tcp_status: Callable[[], tuple[bool | None, int | None, bool]],
+                 on_error_onset: Callable[[], None], create_publisher=None) -> None:
+        """`create_publisher(type, topic, qos)`: node.create_publisher unless given (the
+        driver's SessionBag.publisher records what is published)."""
         self.node = node
         self.rtp = rtp
         self.recorder = None  # recording.Recorder: gets every loop record this thread drains
@@ -48,14 +50,15 @@ class StatePublisher:
         self.diagnostics_cb = diagnostics_cb
         self.tcp_status = tcp_status
         self.on_error_onset = on_error_onset
+        create = create_publisher or node.create_publisher
         self.pub = {
-            "joint_states": node.create_publisher(JointState, "joint_states", 10),
-            "robot_state": node.create_publisher(RobotStateMsg, "robot_state", 10),
-            "wrench": node.create_publisher(WrenchStamped, "wrench", 10),
-            "wrench_fc": node.create_publisher(WrenchStamped, "wrench_fc", 10),
-            "tcp_pose": node.create_publisher(PoseStamped, "tcp_pose", 10),
-            "robot_mode": node.create_publisher(String, "robot_mode", qos_latched),
-            "link_statistics": node.create_publisher(LinkStatistics, "link_statistics", 10),
+            "joint_states": create(JointState, "joint_states", 10),
+            "robot_state": create(RobotStateMsg, "robot_state", 10),
+            "wrench": create(WrenchStamped, "wrench", 10),
+            "wrench_fc": create(WrenchStamped, "wrench_fc", 10),
+            "tcp_pose": create(PoseStamped, "tcp_pose", 10),
+            "robot_mode": create(String, "robot_mode", qos_latched),
+            "link_statistics": create(LinkStatistics, "link_statistics", 10),
         }
         self._js = JointState()
         self._js.name = list(joint_names)
@@ -117,9 +120,12 @@ class StatePublisher:
                         return
                 if len(records) == BATCH:
                     continue
-            elif last_state is not None and now - last_record > STALE_AFTER and now > next_stale:
-                # No state: say so once a second on robot_state (its values are then stale).
+            elif now - last_record > STALE_AFTER and now > next_stale:
+                # No state: say so once a second on robot_state (its values are then stale, or
+                # zero when the controller never answered).
                 next_stale = now + 1.0
+                if last_state is None:
+                    last_state = wire.new_state()
                 stamp = convert.stamp(time.time())
                 if not self._guard("publishing", self._robot_state, None, last_state, stamp,
                                    False):
@@ -173,8 +179,8 @@ class StatePublisher:
     def _robot_state(self, state, rec, stamp, connected) -> None:
         msg = self._rs  # reused: publish() serialises before it returns
         msg.header.stamp = stamp
-        power, stop = self.tcp_status()
-        self._rs_filler.fill(msg, rec, bool(power), int(stop or 0), connected)
+        power, stop, tcp_up = self.tcp_status()  # connected: states arrive and TCP is up
+        self._rs_filler.fill(msg, rec, bool(power), int(stop or 0), connected and tcp_up)
         self.pub["robot_state"].publish(msg)
 
     def _wrench(self, state, rec, stamp, connected) -> None:

@@ -92,9 +92,12 @@ class Services:
             "stop_move": (Trigger, self.stop_move),
             "error_recovery": (Trigger, self.error_recovery),
         }
-        self.services = [node.create_service(t, f"~/{n}", fn) for n, (t, fn) in quick.items()]
+        record = driver.bag.service  # the callback unchanged, or recording each call
+        self.services = [node.create_service(t, f"~/{n}", record(f"~/{n}", fn))
+                         for n, (t, fn) in quick.items()]
         for n, (t, fn) in slow.items():
-            self.services.append(node.create_service(t, f"~/{n}", self._offloaded(fn)))
+            self.services.append(node.create_service(t, f"~/{n}",
+                                                     record(f"~/{n}", self._offloaded(fn))))
 
     def _offloaded(self, fn):
         async def callback(req, resp):
@@ -156,6 +159,11 @@ class Services:
             validate.joint_limits(self.spec, list(req.upper), list(req.lower))
             self.idle("set_joint_limit")
             self.robot.set_joint_limit(list(req.upper), list(req.lower), bool(req.auto_limit))
+            # auto_limit: our shaper clamps every command into them (from the next motion)
+            if req.auto_limit:
+                self.d.rtp.set_soft_limits(list(req.lower), list(req.upper))
+            else:
+                self.d.rtp.set_soft_limits(None, None)
         return respond(resp, run)
 
     def set_joint_impedance(self, req, resp):
@@ -169,8 +177,7 @@ class Services:
             p = req.flange_to_tcp
             T = pose_matrix("flange_to_tcp", p.position, p.orientation)
             self.idle("set_tcp")
-            self.robot.set_coor(T)
-            self.d.model_tcp(T)
+            self.robot.set_coor(T)  # robot.model follows (the actions' IK and speed checks)
         return respond(resp, run)
 
     def set_load(self, req, resp):

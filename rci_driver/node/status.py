@@ -85,27 +85,27 @@ class LinkMonitor:
             return
         idx = np.arange(self.tail, head) % ring.capacity
         self.tail = head
-        ids = ring.records["state"]["message_id"][idx].astype(np.int64)
-        resp = ring.records["response_ns"][idx]
-        moving = resp >= 0
-        late = moving & (resp > self.late_ns)
-        prev_ids = np.concatenate(([-1 if self._last_id is None else self._last_id], ids[:-1]))
-        prev_moving = np.concatenate(([self._last_id is not None], moving[:-1]))
-        gap = np.where(moving & prev_moving, np.maximum(ids - prev_ids - 1, 0), 0)
-        n_ok = int(np.count_nonzero(moving & ~late))
-        n_miss = int(gap.sum() + np.count_nonzero(late))
-        self.cycles += int(np.count_nonzero(moving)) + int(gap.sum())
+        ids = ring.records["state"]["message_id"][idx].astype(np.int64).tolist()
+        resp = ring.records["response_ns"][idx].tolist()
+        modes = ring.records["state"]["robot_mode"][idx].tolist()
+        n_ok = n_miss = 0
+        move = int(wire.RobotMode.MOVE)
+        for mid, r, mode in zip(ids, resp, modes, strict=True):
+            if r < 0:  # not answered: within a motion a state passed over, else idle
+                if mode != move:
+                    self._last_id = None  # the motion ended: the next id gap is no miss
+                continue
+            if self._last_id is not None and mid <= self._last_id:
+                continue
+            missed = 0 if self._last_id is None else mid - self._last_id - 1
+            late = r > self.late_ns
+            self._last_id = mid
+            self.cycles += 1 + missed
+            n_miss += missed + late
+            n_ok += not late
+            self._run = self._run + missed + late
+            self.longest_run = max(self.longest_run, self._run)
+            if not late:
+                self._run = 0
         self.missed += n_miss
         self._window.append((n_ok, n_miss))
-        if n_miss:
-            for g, lt, mv in zip(gap.tolist(), late.tolist(), moving.tolist(), strict=True):
-                self._run += g
-                if lt:
-                    self._run += 1
-                if self._run > self.longest_run:
-                    self.longest_run = self._run
-                if mv and not lt:
-                    self._run = 0
-        elif n_ok:
-            self._run = 0
-        self._last_id = int(ids[-1]) if moving[-1] else None

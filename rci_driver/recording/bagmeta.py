@@ -33,6 +33,18 @@ def qos_profile(reliability: str = "reliable", durability: str = "volatile",
             "avoid_ros_namespace_conventions": False}
 
 
+def profile_of(qos) -> dict:
+    """The version-9 form of a live QoS profile (an rclpy QoSProfile, read by attribute only:
+    no rclpy import here). Policies rosbag2 cannot name become system_default."""
+    def policy(value, choices: tuple[str, ...]) -> str:
+        name = getattr(value, "name", str(value)).lower()
+        return name if name in choices else "system_default"
+
+    return qos_profile(policy(qos.reliability, ("reliable", "best_effort")),
+                       policy(qos.durability, ("volatile", "transient_local")),
+                       policy(qos.history, ("keep_last", "keep_all")), int(qos.depth))
+
+
 def qos_yaml(profiles: list[dict]) -> str:
     """The channel-metadata form of offered_qos_profiles: a YAML list, as a string."""
     return yaml.safe_dump(profiles, default_flow_style=False, sort_keys=False).strip()

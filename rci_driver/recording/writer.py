@@ -74,11 +74,13 @@ def one_line_yaml(value) -> str:
 
 
 def service_type_of(request_msg) -> str:
-    """'pkg/srv/Type' of an rclpy service request (or response) instance; '' if not one."""
+    """'pkg/srv/Type' of an rclpy service request (or response) instance, 'pkg/action/Type' of
+    an action goal (or result); '' if neither."""
     cls = type(request_msg)
     parts = cls.__module__.split(".")
     name = cls.__name__.rsplit("_", 1)[0]
-    return f"{parts[0]}/srv/{name}" if len(parts) > 1 and parts[1] == "srv" else ""
+    kind = parts[1] if len(parts) > 1 else ""
+    return f"{parts[0]}/{kind}/{name}" if kind in ("srv", "action") else ""
 
 
 def session_folder(parent: Path, name: str) -> Path:

@@ -138,6 +138,8 @@ class ControlHandler:
                 "virtual_guide": r.virtual_guide,
             },
             "counters": dict(r.counters),
+            "requests": dict(srv.requests),
+            "raw_sent": srv.raw_sent,
             "faults": srv.faults.as_dict(),
             "stream_paused": time.monotonic() < srv.faults.pause_until,
             "timing_us": {
@@ -243,7 +245,17 @@ class ControlHandler:
         self.server.robot.set_joint_positions(q)
         return _list(self.server.robot.physics.q)
 
+    def op_send_raw(self, hex_data: str) -> int:
+        """Send these bytes (hex) to the client from the RCI UDP socket (parser tests)."""
+        data = bytes.fromhex(hex_data)
+        if len(data) > 65507:
+            raise ValueError(f"{len(data)} bytes do not fit in a UDP datagram")
+        self.server.send_raw(data)
+        return len(data)
+
     def op_reset_counters(self) -> None:
+        self.server.requests.clear()
+        self.server.raw_sent = 0
         r = self.server.robot
         for k in r.counters:
             r.counters[k] = 0
@@ -370,6 +382,9 @@ class SimControl:
 
     def set_joint_positions(self, q) -> list:
         return self.request("set_joint_positions", q=_list(q))
+
+    def send_raw(self, data: bytes) -> int:
+        return self.request("send_raw", hex_data=bytes(data).hex())
 
     def reset_counters(self) -> None:
         self.request("reset_counters")

@@ -69,7 +69,7 @@ class Derivatives:
         self.j = np.zeros(size)
         self._v = np.zeros(size)
         self._a = np.zeros(size)
-        self.dt = cycle
+        self.dt = self.dt2 = cycle  # the last two intervals
         self.count = 0
         self.last_id: int | None = None
 
@@ -79,7 +79,7 @@ class Derivatives:
         self.v[:] = 0.0
         self.a[:] = 0.0
         self.j[:] = 0.0
-        self.dt = self.cycle
+        self.dt = self.dt2 = self.cycle
         self.last_id = None
         self.count = 0
         if x0 is not None:
@@ -95,6 +95,10 @@ class Derivatives:
             return
         dt = self.cycle if self.last_id is None else max(cmd_id - self.last_id, 1) * self.cycle
         mean_dt = 0.5 * (dt + self.dt)
+        # jerk over the three intervals it spans (the exact third divided difference): samples
+        # of a smooth profile keep it within the profile's jerk however unevenly they are spaced
+        # (a command that came too late and was dropped leaves such a gap)
+        jerk_dt = (dt + self.dt + self.dt2) / 3.0
         self._v[:] = self.v
         self._a[:] = self.a
         if delta is None:
@@ -107,8 +111,9 @@ class Derivatives:
             self.a /= mean_dt
         if self.count >= 3:
             np.subtract(self.a, self._a, out=self.j)
-            self.j /= mean_dt
+            self.j /= jerk_dt
         self.x[:] = x
+        self.dt2 = self.dt
         self.dt = dt
         self.last_id = cmd_id
         self.count += 1

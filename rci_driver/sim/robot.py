@@ -364,7 +364,7 @@ class SimRobot:
             return None
         opts = self.options
         try:
-            q = model.ik(T, self._ik_seed, psi=psi, tol=opts.ik_tol, max_iter=opts.ik_max_iter)
+            q = model.ik_track(T, self._ik_seed, psi, tol=opts.ik_tol, max_iter=opts.ik_max_iter)
         except (IKError, ValueError) as e:
             bit = ErrorBit.INVALID_FRAME
             if psi is not None:

@@ -118,6 +118,8 @@ class SimServer:
         self._state_bytes = self.robot.state.reshape(1).view(np.uint8)
         self._last_send = 0.0
         self._client = options.client
+        self.requests: dict[str, int] = {}  # TCP requests served, by command name (for tests)
+        self.raw_sent = 0  # datagrams sent by send_raw()
 
     # -- sockets ---------------------------------------------------------------------------------
 
@@ -209,19 +211,25 @@ class SimServer:
         if data is None:
             return
         if not data:
+            try:
+                self._reader.close()  # a frame cut off by the end of the stream is a rejection
+            except wire.WireError as e:
+                self._malformed_tcp(e)
             self.drop_tcp()
             return
+        error = None
         try:
             frames = self._reader.feed(data)
-        except wire.WireError as e:
-            self._malformed_tcp(e)
-            return
+        except wire.FrameError as e:  # serve the requests before the bad bytes, then close
+            frames, error = e.frames, e
         for raw in frames:
             try:
                 frame = wire.decode_request(raw)
             except wire.WireError as e:
                 self._malformed_tcp(e)
                 return
+            name = frame.command.name
+            self.requests[name] = self.requests.get(name, 0) + 1
             reply = robot.handle_request(frame)
             try:
                 sent = conn.send(reply)  # one write of exactly the reply size
@@ -235,6 +243,8 @@ class SimServer:
             if frame.command == wire.Command.REBOOT_ROBOT and reply[10] == 0:
                 self._reboot()
                 return
+        if error is not None:
+            self._malformed_tcp(error)
 
     def _malformed_tcp(self, e: Exception) -> None:
         self.robot.counters["malformed_tcp"] += 1
@@ -321,6 +331,15 @@ class SimServer:
             self.timing["send_interval"].add(now - self._last_send)
         self._last_send = now
 
+    def send_raw(self, data: bytes) -> None:
+        """Send `data` to the client from the RCI UDP socket, as if it were a state (tests of the
+        client's parser: only this socket has the controller's address and port)."""
+        try:
+            self._udp.sendto(data, self._client)
+            self.raw_sent += 1
+        except OSError:
+            self.robot.counters["send_errors"] += 1
+
     def _sendto(self, data) -> None:
         try:
             self._udp.sendto(data, self._client)
@@ -403,11 +422,14 @@ class SimServer:
             while self.running:
                 self._wait_until(deadline)
                 wake = time.monotonic()
-                self._send_state(wake)
-                robot.mark_sent()
+                # Commands first, then the new state: an answer to the state about to go out can
+                # then never arrive within this cycle's drain and crowd out the answer to the
+                # previous one (a fast client would otherwise miss every other cycle).
                 events = poll.poll(0)
                 if command_faults.active or any(fd == udp_fd for fd, _ in events):
                     self._drain_udp(wake)
+                self._send_state(wake)
+                robot.mark_sent()
                 for fd, ev in events:
                     h = handlers.get(fd)
                     if h is not None:

@@ -1,0 +1,73 @@
+"""The session bag through faults: a command burst past the loss threshold (bit 19, then
+error_recovery), the state stream pausing, the TCP connection dropped, an e-stop during a motion.
+Read back with rosbags: /rci/loop holds every state the controller sent except exactly those the
+faults kept from the node (dropped or paused datagrams), from before the first fault to after
+the last recovery, with the fault itself (bit 19) in it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from fault_support import (  # noqa: E402
+    LOSS_THRESHOLD,
+    Trigger,
+    failed_state,
+    make_rig,
+    recover,
+    reset,
+    status,
+    switch,
+    wait_for,
+)
+
+from rci_driver.recording import bagread  # noqa: E402
+
+
+def test_the_bag_keeps_every_state_around_faults(tmp_path):
+    rig = make_rig(recording=tmp_path)
+    try:
+        reset(rig)
+        switch(rig, "test_sine")
+        time.sleep(0.5)
+        t_first = time.time()
+        rig.sim.control.loss_burst(LOSS_THRESHOLD * 3, direction="command")
+        failed_state(rig, "test_sine")
+        recover(rig, restored="test_sine")
+        rig.sim.control.loss_burst(30, direction="state")  # lost on the way: not recorded
+        time.sleep(0.3)
+        rig.sim.control.drop_tcp()
+        time.sleep(0.5)
+        rig.sim.control.estop("ESTOP")
+        failed_state(rig, "test_sine")
+        rig.sim.control.release_estop()
+        recover(rig, restored="test_sine")
+        assert rig.call(Trigger, "stop_move").success
+        rig.sim.control.pause_stream(0.4)  # idle: nothing sent, nothing recorded
+        wait_for(lambda s: not s["stream_paused"], rig)
+        t_last = time.time()
+        time.sleep(0.5)
+        st = status(rig)
+    finally:
+        assert rig.stop() == 0, rig.output()[-3000:]
+        log = rig.output()
+    bags = sorted(tmp_path.glob("*_rci_driver"))
+    assert len(bags) == 1, bags
+    cycles = bagread.loop_cycles(bags[0])
+    ids = np.unique(cycles["message_id"])
+    assert cycles["t"][0] < t_first and cycles["t"][-1] > t_last, log[-4000:]
+    span = int(ids[-1] - ids[0] + 1)
+    missing = span - len(ids)
+    not_sent = st["faults"]["state"]["dropped"] + st["counters"]["states_paused"]
+    gaps = [(int(a), int(b - a - 1)) for a, b in zip(ids[:-1], ids[1:]) if b - a > 1]
+    assert missing <= not_sent, (missing, not_sent, gaps)  # the rest arrived, and all of it is here
+    assert missing >= 30 + 300, missing  # the burst and the pause are real gaps
+    bit19 = cycles["errors"][:, 19]
+    assert bit19.any() and not bit19[-100:].any()  # the fault, and the recovery after it
+    after = cycles["t"] > t_last
+    assert cycles["command_sent"][~after].sum() > 1000
