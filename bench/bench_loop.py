@@ -33,6 +33,11 @@ def hog() -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
 
+def steal_s() -> float:
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+
+
 def percentiles_us(ns: np.ndarray) -> str:
     if len(ns) == 0:
         return "no samples"
@@ -124,6 +129,7 @@ def main() -> None:
                            local_port=sim.client_port, model=args.model) as robot:
                     for name, fn in (("baseline echo", run_baseline), ("rci_driver", run_driver)):
                         sim.control.reset_counters()
+                        steal0 = steal_s()
                         resp = (run_driver(robot, args.seconds, args.priority, spin)
                                 if fn is run_driver else fn(robot, args.seconds, args.priority))
                         fig = sim_figures(sim)
@@ -133,6 +139,9 @@ def main() -> None:
                         print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} %  missed "
                               f"{fig['missed']}  longest miss run {fig['longest']}  states "
                               f"{fig['states']}  -> {'meets' if ok else 'MISSES'} targets")
+                        stolen = steal_s() - steal0
+                        print(f"       {'':<14} host steal during the run {stolen:.2f} s "
+                              "(/proc/stat: the VM wanted a CPU the host gave elsewhere)")
         finally:
             if h is not None:
                 h.kill()

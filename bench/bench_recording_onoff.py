@@ -27,6 +27,32 @@ from bench_node import link_figures, run_node
 from rci_driver.recording import bagmeta, bagread
 
 
+def steal_s() -> float:
+    """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat)."""
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+
+
+def merge(runs: list[dict]) -> dict:
+    """Rounds of one kind pooled: link windows together, counters summed, rates averaged; the
+    last round's recorder status (throughput while moving)."""
+    last = runs[-1]
+    sims = [r["sim"] for r in runs]
+    out = dict(last)
+    out["link"] = [m for r in runs for m in r["link"]]
+    out["sim"] = {"success": float(np.mean([x["success"] for x in sims])),
+                  "missed": sum(x["missed"] for x in sims),
+                  "longest": max(x["longest"] for x in sims),
+                  "executed": sum(x["executed"] for x in sims)}
+    for phase in ("idle", "moving"):
+        out[phase] = dict(last[phase])
+        for key in ("node_cpu", "js_rate", "rs_rate"):
+            out[phase][key] = float(np.mean([r[phase][key] for r in runs]))
+    out["moves"] = sum(r["moves"] for r in runs)
+    out["failures"] = [f for r in runs for f in r["failures"]]
+    return out
+
+
 def recorder_rates(node: dict) -> dict:
     """Messages/s, bag bytes/s and drops while moving, from the recording status."""
     (t0, a), (t1, b) = node["moving"]["recorder"]
@@ -98,6 +124,8 @@ def main() -> None:
     ap.add_argument("--model", default="xMatePro7")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO of the loop (0: none)")
     ap.add_argument("--hog", action="store_true", help="a busy process competes for the CPUs")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="off/on pairs, alternating (host noise comes in bursts: spread it)")
     ap.add_argument("--default-rates", action="store_true",
                     help="the node's default publish rates instead of 1 kHz joint/robot state")
     args = ap.parse_args()
@@ -105,8 +133,21 @@ def main() -> None:
     h = hog() if args.hog else None
     with tempfile.TemporaryDirectory(prefix="rci_bench_bags_") as tmp:
         try:
-            off = run_node(args.model, args.seconds, args.priority, None, rates)
-            on = run_node(args.model, args.seconds, args.priority, Path(tmp), rates)
+            runs: dict[str, list] = {"off": [], "on": []}
+            for k in range(args.rounds):
+                for kind in ("off", "on"):
+                    folder = Path(tmp) / f"{k}" if kind == "on" else None
+                    if folder is not None:
+                        folder.mkdir()
+                    t0 = steal_s()
+                    r = run_node(args.model, args.seconds, args.priority, folder, rates)
+                    r["steal"] = steal_s() - t0
+                    runs[kind].append(r)
+                    f = link_figures(r["link"])
+                    print(f"round {k + 1} recording {kind:3}: p99.9 {f.get('p99.9', 0):7.1f} µs, "
+                          f"max {f.get('max', 0):8.1f} µs, sim success "
+                          f"{r['sim']['success']:.5f}, host steal {r['steal']:.2f} s", flush=True)
+            off, on = merge(runs["off"]), merge(runs["on"])
         finally:
             if h is not None:
                 h.kill()
@@ -114,7 +155,7 @@ def main() -> None:
         print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, rates: "
               f"{'node defaults' if args.default_rates else 'joint_states + robot_state 1 kHz'}"
               f", load average {os.getloadavg()[0]:.2f}")
-        report(off, on, Path(tmp), args.seconds)
+        report(off, on, Path(tmp) / f"{args.rounds - 1}", args.seconds * args.rounds)
 
 
 if __name__ == "__main__":

@@ -168,7 +168,12 @@ class RealtimeLoop:
         self.stats = CycleStats(self.config.stats_length)
         self._state = wire.new_state()
         self._view = wire.RobotState(self._state, self.packing)
+        self._probe = wire.StateProbe(self._state)
         self._cmd = wire.new_command()
+        # field views made once: a field lookup per cycle costs microseconds on a cold cache
+        self._cmd_id, self._cmd_q = self._cmd["message_id"], self._cmd["q_c"]
+        self._cmd_pose = self._cmd["toolTobase_pos_c"]
+        self._state_pose = self._state["toolTobase_pos_m"]
         n = self.config.log_length
         self._state_log = np.zeros(n, dtype=wire.STATE_DTYPE)
         self._cmd_log = np.zeros(n, dtype=wire.COMMAND_DTYPE)
@@ -221,10 +226,10 @@ class RealtimeLoop:
     def _fill(self, kind: OutputKind, shaped, psi) -> None:
         """Write the shaped output into the command record as rci-wire.md section 5 says."""
         cmd = self._cmd
-        cmd["message_id"] = self._state["message_id"]
+        self._cmd_id[...] = self._probe.message_id()
         if kind is OutputKind.JOINT:
-            self.packing.pack(cmd["q_c"], shaped)
-            cmd["toolTobase_pos_c"] = self._state["toolTobase_pos_m"]
+            self.packing.pack(self._cmd_q, shaped)
+            np.copyto(self._cmd_pose, self._state_pose)
         elif kind is OutputKind.CARTESIAN:
             cmd["q_c"] = self._state["q"]
             cmd["toolTobase_pos_c"] = np.ravel(shaped)
@@ -281,8 +286,8 @@ class RealtimeLoop:
         return self._view
 
     def _check_errors(self) -> None:
-        errors = self._state["errors"]
-        if errors.any():
+        if self._probe.has_errors():
+            errors = self._state["errors"]
             self._unanswered(self._state)  # recorded too: it shows the fault
             self._log()  # the last entry is the state that carried the error
             raise ControlError(wire.error_names(errors), self.recent())
@@ -310,6 +315,8 @@ class RealtimeLoop:
         perf = time.perf_counter_ns
         t_state = perf()
         spin_lead = int((cycle - cfg.spin) * 1e9) if cfg.spin > 0 else None
+        behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
+        probe, MOVE = self._probe, int(wire.RobotMode.MOVE)
         while True:
             spin_after = None if spin_lead is None else (t_state + spin_lead - perf()) * 1e-9
             if not self._receive(cfg.state_timeout, spin_after):
@@ -322,15 +329,16 @@ class RealtimeLoop:
                 if self.on_cycle is not None:
                     self.on_cycle(False)
                 continue
-            t_state = perf()
-            self._catch_up()
+            t_prev, t_state = t_state, perf()
+            if t_state - t_prev > behind_ns:  # woken late or a slow cycle: answer the newest
+                self._catch_up()
             self._check_errors()
-            mid = int(self._state["message_id"])
+            mid = probe.message_id()
             if mid <= last_id:  # a duplicated or reordered datagram: never answer the past
                 self.stats.stale += 1
                 self._unanswered(self._state)
                 continue
-            if self._state["robot_mode"] == wire.RobotMode.MOVE:
+            if probe.robot_mode() == MOVE:
                 seen_move = True
             elif seen_move:
                 self._unanswered(self._state)

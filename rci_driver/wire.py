@@ -276,6 +276,30 @@ def _raw(rec: np.ndarray) -> np.ndarray:
     return rec.reshape(1).view(np.uint8)
 
 
+class StateProbe:
+    """The three header fields the loop reads every cycle (message_id, robot_mode, whether any
+    error bit is set), straight from a state record's bytes. Numpy field access costs several
+    microseconds each on the cold cache a 1 kHz loop wakes up to; these cost a fraction."""
+
+    _ID = struct.Struct(">Q")
+    _NO_ERRORS = bytes(N_ERRORS)
+
+    def __init__(self, rec: np.ndarray) -> None:
+        self._mv = memoryview(_raw(rec))  # the record's own memory: decode_state writes into it
+        self._id_at = STATE_DTYPE.fields["message_id"][1]
+        self._mode_at = STATE_DTYPE.fields["robot_mode"][1]
+        self._errors = self._mv[_ERRORS_AT : _ERRORS_AT + N_ERRORS]
+
+    def message_id(self) -> int:
+        return self._ID.unpack_from(self._mv, self._id_at)[0]
+
+    def robot_mode(self) -> int:
+        return self._mv[self._mode_at]
+
+    def has_errors(self) -> bool:
+        return self._errors != self._NO_ERRORS
+
+
 def decode_state(data: bytes | bytearray | memoryview, out: np.ndarray | None = None) -> np.ndarray:
     """Bytes -> a RobotState record, into `out` if given (no allocation on the hot path).
 
@@ -329,7 +353,8 @@ class JointPacking:
         """Write n values into a 7-wide array in place; unused slots are zeroed."""
         if self._contiguous:
             wide[: self.n] = values
-            wide[self.n :] = 0.0
+            if self.n < len(wide):
+                wide[self.n :] = 0.0
         else:
             wide[:] = 0.0
             wide[self.slots] = values
