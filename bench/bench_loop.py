@@ -48,7 +48,9 @@ def percentiles_us(ns: np.ndarray) -> str:
 def sim_figures(sim: SimProcess) -> dict:
     s = sim.control.status()
     c = s["counters"]
-    return {"success": s["success_rate"], "missed": c["missed_cycles"],
+    armed = c["missed_cycles"] + c["commands_executed"]
+    return {"success": 1.0 - c["missed_cycles"] / armed if armed else 0.0,
+            "window": s["success_rate"], "missed": c["missed_cycles"],
             "longest": c["longest_miss_run"], "states": c["states_sent"],
             "interval": s["timing_us"]["send_interval"]}
 
@@ -136,7 +138,8 @@ def main() -> None:
                         ok = (np.percentile(resp, 99.9) < 200e3 and fig["success"] >= 0.999
                               and fig["longest"] < 5)
                         print(f"[{load:4}] {name:<14} response {percentiles_us(resp)}")
-                        print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} %  missed "
+                        print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} % (last "
+                              f"1000 cycles {fig['window'] * 100:.1f} %)  missed "
                               f"{fig['missed']}  longest miss run {fig['longest']}  states "
                               f"{fig['states']}  -> {'meets' if ok else 'MISSES'} targets")
                         stolen = steal_s() - steal0

@@ -79,7 +79,8 @@ class Driver:
     def _connect(self) -> None:
         c = self.cfg
         loop = LoopConfig(shaping=ShapingConfig(cutoff_hz=c["realtime.cutoff_hz"]),
-                          on_controller_error=LoopPolicy(c["realtime.on_controller_error"]))
+                          on_controller_error=LoopPolicy(c["realtime.on_controller_error"]),
+                          spin=c["realtime.spin_us"] * 1e-6)
         cpu = c["realtime.cpu"]
         self.rtp = RealtimeProcess(c["robot_model"], c["robot_address"], c["robot_port"],
                                    c["local_address"], c["local_port"], c["realtime.priority"],

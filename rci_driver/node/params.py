@@ -94,6 +94,8 @@ SCHEMA: dict[str, P] = {
     "recording.folder": P(str, None, description="recording folder"),
     "realtime.priority": P(int, None, 0, 99, "SCHED_FIFO priority of the loop (0 = normal)"),
     "realtime.cpu": P(int, None, -1, 1023, "CPU the loop is pinned to (-1 = none)"),
+    "realtime.spin_us": P(float, None, 0.0, 900.0, "busy-wait before each state is due",
+                          unit="us"),
     "realtime.cutoff_hz": P(float, None, 1.0, 1000.0, "command low-pass cut-off", unit="Hz"),
     "realtime.on_controller_error": P(str, None, description="controller fault policy",
                                       choices=("stop", "hold")),
