@@ -61,6 +61,10 @@ LOG_DTYPE = np.dtype([
 STATS_WINDOW = 1000  # cycles per published response-time window
 
 
+# The reply to a hand-over that arrived after the running controller ended (finished or
+# failed) by itself: the parent starts the new controller instead.
+JUST_ENDED = "no controller is running any more (it ended just before the hand-over)"
+
 class SetpointReader:
     """A controller's view of the setpoint the node last wrote (no lock, no allocation)."""
 
@@ -162,6 +166,8 @@ class _Child:
         elif kind == "stop":
             if self.loop is not None:
                 self.loop.stop_requested = True
+        elif kind == "switch" and not self._running:  # it ended just before: nothing to hand
+            self.conn.send(("refused", f"{JUST_ENDED}: {request[1]}"))  # over to; start it
         elif kind == "switch" and self.loop is not None:
             try:
                 new = build_controller(request[1], self.spec, request[2],
@@ -171,7 +177,7 @@ class _Child:
                 self.conn.send(("switched", new.name))
             except Exception as e:  # noqa: BLE001 - reported to the parent, the loop goes on
                 self.conn.send(("refused", f"{request[1]}: {type(e).__name__}: {e}"))
-        elif kind in ("run", "switch"):
+        elif kind == "run":
             self._pending = request
         elif kind == "soft_limits":
             self.config.shaping = dataclasses.replace(self.config.shaping, q_min=request[1],
@@ -206,6 +212,7 @@ class _Child:
         # to it) ended the motion, not the controller: error_recovery may restart it.
         event = ("finished", controller.name, "", [], False)
         name = controller.name
+        self._running = True
         try:
             self.loop.run(controller)
         except MotionEnded as e:
@@ -217,6 +224,7 @@ class _Child:
         except Exception as e:  # noqa: BLE001 - the process must outlive any controller
             event = ("failed", name, f"{type(e).__name__}: {e}\n"
                      + traceback.format_exc(limit=3), [], False)
+        self._running = False
         self._publish_stats()
         self._set(moving=0, fault=event[2].encode()[:255])
         self.conn.send(event)
@@ -257,6 +265,7 @@ class _Child:
         self._set(fifo=int(rt.fifo), priority=rt.priority)
         self.conn.send(("ready", rt.as_dict()))
         self._pending = None
+        self._running = False  # a loop.run() is in progress (a hand-over needs one)
         lost = self.config.lost_timeout
         with gc_paused():
             while not self._quit:

@@ -24,6 +24,7 @@ from rci_driver import wire
 from rci_driver.controllers.base import RUN_KEY, ControllerPlugin
 from rci_driver.controllers.registry import PluginInfo
 from rci_driver.errors import ArgumentError, RciError
+from rci_driver.rtprocess import JUST_ENDED
 
 from .status import StatusReader
 
@@ -272,10 +273,19 @@ class ControllerManager:
         cls.on_start(self.robot, params)
         self.run_id += 1.0
         r0 = self._wait_reply_count()
+        with self._cond:
+            t0 = self._terminal
         self.rtp.switch_controller(self.plugins[name].factory, {**params, RUN_KEY: self.run_id})
         reply = self._wait_reply(r0, START_TIMEOUT)
         if reply is None:
             raise RciError(f"switch to {name}: no answer from the real-time loop")
+        if reply[0] == "refused" and reply[1].startswith(JUST_ENDED):
+            # `prev` ended by itself meanwhile: once its end is processed (StopMove sent),
+            # start `name` the ordinary way
+            with self._cond:
+                self._cond.wait_for(lambda: self._terminal > t0, STOP_TIMEOUT)
+            self.plugin(prev).on_stop(self.robot, self.params)
+            return f"{prev} had just ended by itself; " + self._start(name, params)
         if reply[0] == "refused":
             raise Refused(f"switch to {name} refused by the loop: {reply[1]}")
         self.plugin(prev).on_stop(self.robot, self.params)
