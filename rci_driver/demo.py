@@ -115,9 +115,13 @@ def main() -> int:
     ap.add_argument("--cycles", type=int, default=2, help="back-and-forth moves (default 2)")
     ap.add_argument("--forever", action="store_true", help="keep moving until Ctrl-C")
     ap.add_argument("--no-ros", action="store_true", help="use the Python API, not the node")
+    ap.add_argument("--loss-threshold", type=int, default=100,
+                    help="the simulator's consecutive missed cycles before bit 19 (default 100: "
+                         "virtual machines can stall a guest for ~20 ms, and the demo should "
+                         "show the driver, not the host; a real controller's is set on its HMI)")
     args = ap.parse_args()
     os.environ.setdefault("RCI_DRIVER_LOOPBACK_ONLY", "1")
-    with SimProcess("xMatePro7") as sim:
+    with SimProcess("xMatePro7", loss_threshold=args.loss_threshold) as sim:
         _say(f"simulated xMatePro7 on {sim.address}:{sim.port}, streaming to "
              f"{sim.client_address}:{sim.client_port}")
         try:
