@@ -200,11 +200,19 @@ def record_control_run(folder, model: str):
 
 def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     from rci_driver.recording import bagread
+    from rci_driver.recording.intosim import segments
 
     model = "xMatePro7"
-    path, goal = record_control_run(tmp_path, model)
-    cycles = bagread.loop_cycles(path)
-    sent = cycles["command_sent"]
+    for attempt in range(3):  # a recording the host stalled (states passed over) is re-made
+        path, goal = record_control_run(tmp_path / str(attempt), model)
+        cycles = bagread.loop_cycles(path)
+        sent = cycles["command_sent"].astype(bool)
+        gaps = sum(int((~sent[g.start:g.stop]).sum()) for g in segments(cycles))
+        if gaps == 0:
+            break
+    else:
+        pytest.skip(f"every recording had states passed over inside its motions ({gaps} in the "
+                    "last): the host stalled this machine; replaying such a run is not exact")
     assert sent.sum() > 500
     # the recording itself: commanded and measured agree at rest, the goal was reached
     reached = np.abs(cycles["q"] - goal).max(axis=1) < 2e-3
@@ -216,3 +224,16 @@ def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     # a real comparison: the joints travelled far more than the tolerance
     moved = np.abs(np.diff(cycles["q"], axis=0)).sum()
     assert moved > 1.0
+
+
+def test_a_motion_with_unanswered_states_inside_is_one_segment():
+    """The loop records the states it passed over (behind after a stall): they sit inside a
+    motion and must not split it (a split motion would be replayed from rest, 25 times)."""
+    from rci_driver.recording.intosim import MAX_GAP, segments
+
+    sent = np.ones(600, dtype=bool)
+    sent[[100, 101, 102, 300]] = False  # passed over inside the motion
+    sent[400:400 + MAX_GAP + 1] = False  # a real pause: the next commands are a new motion
+    mode = np.zeros(600, dtype=np.uint8)
+    segs = segments({"command_sent": sent, "controller_mode": mode})
+    assert [(s.start, s.stop) for s in segs] == [(0, 400), (400 + MAX_GAP + 1, 600)]

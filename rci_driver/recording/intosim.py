@@ -25,6 +25,7 @@ from . import bagread
 
 DEFAULT_TOLERANCE = 2e-3  # rad, largest |q_replayed - q_recorded| over every joint and cycle
 MIN_CYCLES = 20  # shorter commanded runs (hand-over blips) are not replayed
+MAX_GAP = 100  # unanswered states in a row that end a motion (0.1 s: the robot stops it)
 
 
 @dataclass
@@ -67,7 +68,9 @@ class IntoSimResult:
 
 
 def segments(cycles: dict) -> list[Segment]:
-    """Runs of consecutive commanded cycles with one controller mode."""
+    """The motions: runs of commanded cycles with one controller mode, from the first commanded
+    cycle to the last. States the loop received but did not answer (passed over when behind, a
+    duplicate) sit inside a motion; more than MAX_GAP of them in a row end it."""
     sent = cycles["command_sent"]
     mode = cycles["controller_mode"]
     out, i, n = [], 0, len(sent)
@@ -75,11 +78,13 @@ def segments(cycles: dict) -> list[Segment]:
         if not sent[i]:
             i += 1
             continue
-        j = i
-        while j < n and sent[j] and mode[j] == mode[i]:
+        j = last = i
+        while j < n and mode[j] == mode[i] and j - last <= MAX_GAP:
+            if sent[j]:
+                last = j
             j += 1
-        out.append(Segment(i, j, int(mode[i])))
-        i = j
+        out.append(Segment(i, last + 1, int(mode[i])))
+        i = last + 1
     return out
 
 
@@ -98,12 +103,16 @@ class _Replayer:
         steps = max(1, round(dt / 0.001))
         self.at = 0 if self.at < 0 else self.at + steps
         self.measured.append((self.at, state.q.copy()))
-        k = min(int(np.searchsorted(self.offsets, self.at, side="right")) - 1,
-                len(self.q_c) - 1)
-        k = max(k, 0)
         if self.at >= self.offsets[-1]:
             return MotionFinished(self.q_c[-1].copy())
-        return self.q_c[k].copy()
+        k = max(int(np.searchsorted(self.offsets, self.at, side="right")) - 1, 0)
+        a, b = self.offsets[k], self.offsets[k + 1]
+        if self.at == a:
+            return self.q_c[k].copy()
+        # a state the recorded loop passed over: between its neighbours, as a generator that
+        # keeps to time sent it (holding the last one instead would be a velocity step)
+        w = (self.at - a) / (b - a)
+        return (1.0 - w) * self.q_c[k] + w * self.q_c[k + 1]
 
 
 def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSimResult:
@@ -123,8 +132,9 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
     result = IntoSimResult(model)
     joint_modes = (wire.ControllerMode.JOINT_POSITION,)
     todo = []
+    sent = cycles["command_sent"].astype(bool)
     for seg in segments(cycles):
-        length = seg.stop - seg.start
+        length = int(sent[seg.start:seg.stop].sum())
         if seg.mode not in joint_modes:
             name = wire.ControllerMode(seg.mode).name if seg.mode < 6 else str(seg.mode)
             result.skipped.append(f"{length} cycles in {name} mode (only joint position "
@@ -140,7 +150,7 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
                       local_port=sim.client_port, model=model)
         try:
             for seg in todo:
-                sl = slice(seg.start, seg.stop)
+                sl = np.flatnonzero(sent[seg.start:seg.stop]) + seg.start  # what was sent
                 ids = cycles["message_id"][sl].astype(np.int64)
                 offsets = ids - ids[0]
                 q_rec, q_c = cycles["q"][sl], cycles["q_c"][sl]
