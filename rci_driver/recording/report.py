@@ -64,6 +64,24 @@ def _stride(n: int) -> int:
     return max(1, -(-n // MAX_POINTS))
 
 
+
+def _per_joint(plt, ts, measured, commanded, labels: tuple[str, str], unit: str, title: str,
+               path: Path, rep) -> None:
+    """One panel per joint: measured (solid) and commanded (dashed), the error events marked."""
+    n = measured.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(11, 1.6 * n + 1), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.plot(ts, measured[:, j], lw=1.0, label=labels[0])
+        ax.plot(ts, commanded[:, j], lw=0.8, ls="--", label=labels[1])
+        ax.set_ylabel(f"j{j + 1} ({unit})")
+        _mark(ax, rep.events)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("time (s)")
+    _save(fig, path, rep.images)
+    plt.close(fig)
+
 def _mark(ax, events: list[Event]) -> None:
     colors = {"error": "red", "service": "orange", "log": "purple"}
     for e in events:
@@ -118,18 +136,8 @@ def build(bag, out=None) -> Report:
     ts = t[idx][::k]
     q, qc = cycles["q"][::k], np.where(sent_h[:, None], cycles["q_c"], np.nan)[::k]
 
-    fig, axes = plt.subplots(n, 1, figsize=(11, 1.6 * n + 1), sharex=True, squeeze=False)
-    for j in range(n):
-        ax = axes[j, 0]
-        ax.plot(ts, q[:, j], lw=1.0, label="measured q")
-        ax.plot(ts, qc[:, j], lw=0.8, ls="--", label="commanded q_c")
-        ax.set_ylabel(f"j{j + 1} (rad)")
-        _mark(ax, rep.events)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[0, 0].set_title("Joints: commanded vs measured")
-    axes[-1, 0].set_xlabel("time (s)")
-    _save(fig, folder / "joints.png", rep.images)
-    plt.close(fig)
+    _per_joint(plt, ts, q, qc, ("measured q", "commanded q_c"), "rad",
+               "Joints: commanded vs measured", folder / "joints.png", rep)
 
     err = np.where(sent_h[:, None], cycles["q_c"] - cycles["q"], np.nan)
     fig, ax = plt.subplots(figsize=(11, 4))
@@ -144,18 +152,8 @@ def build(bag, out=None) -> Report:
     plt.close(fig)
 
     tau_c = np.where(sent_h[:, None], cycles["tau_c"], np.nan)
-    fig, axes = plt.subplots(n, 1, figsize=(11, 1.6 * n + 1), sharex=True, squeeze=False)
-    for j in range(n):
-        ax = axes[j, 0]
-        ax.plot(ts, cycles["tau_m"][::k, j], lw=1.0, label="measured tau_m")
-        ax.plot(ts, tau_c[::k, j], lw=0.8, ls="--", label="commanded tau_c")
-        ax.set_ylabel(f"j{j + 1} (Nm)")
-        _mark(ax, rep.events)
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[0, 0].set_title("Joint torques")
-    axes[-1, 0].set_xlabel("time (s)")
-    _save(fig, folder / "torques.png", rep.images)
-    plt.close(fig)
+    _per_joint(plt, ts, cycles["tau_m"][::k], tau_c[::k], ("measured tau_m", "commanded tau_c"),
+               "Nm", "Joint torques", folder / "torques.png", rep)
 
     w = cycles["tau_ext_in_base"][::k]
     fig, (af, am) = plt.subplots(2, 1, figsize=(11, 5), sharex=True)
