@@ -30,10 +30,12 @@ from rci_driver.sim import SimProcess  # noqa: E402
 
 
 def hog() -> subprocess.Popen:
+    """A process that keeps one core busy (the other core of a 2-core machine)."""
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
 
 def steal_s() -> float:
+    """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat steal)."""
     with open("/proc/stat") as f:
         return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 

@@ -21,16 +21,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from bench_loop import hog
+from bench_loop import hog, steal_s
 from bench_node import link_figures, run_node
 
 from rci_driver.recording import bagmeta, bagread
-
-
-def steal_s() -> float:
-    """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat)."""
-    with open("/proc/stat") as f:
-        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 
 
 def merge(runs: list[dict]) -> dict:

@@ -15,10 +15,8 @@ Target (docs/sim.md): interval p99 within 1 +- 0.25 ms and no gap over 2 ms in 6
 from __future__ import annotations
 
 import argparse
-import os
 import socket
 import struct
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench_loop import hog, steal_s  # noqa: E402
 
 from rci_driver import wire  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
@@ -64,13 +64,6 @@ def listen(sock: socket.socket, seconds: float, answer=None) -> tuple[np.ndarray
     return stamps[:k], ids[:k]
 
 
-def steal_ms() -> float:
-    """Time the hypervisor ran something else while this VM wanted the CPU (/proc/stat steal)."""
-    with open("/proc/stat") as f:
-        fields = f.readline().split()
-    return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
-
-
 def report(title: str, stamps: np.ndarray, ids: np.ndarray, seconds: float, status: dict,
            steal: float) -> None:
     iv = np.diff(stamps) * 1e3
@@ -95,11 +88,6 @@ def report(title: str, stamps: np.ndarray, ids: np.ndarray, seconds: float, stat
               f"max {h['max']}  (> 2 ms: {h['over_2ms']})")
     print(f"sim gc max {t['gc_max']} us; overruns {status['counters']['overruns']}; "
           f"{status['realtime']}")
-
-
-def hog() -> subprocess.Popen:
-    """A process that keeps one core busy (the other core of a 2-core machine)."""
-    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 
 
 def main() -> None:
@@ -145,10 +133,10 @@ def main() -> None:
         except BlockingIOError:
             pass
         h = hog() if a.hog else None
-        steal0 = steal_ms()
+        steal0 = steal_s()
         try:
             stamps, ids = listen(sock, a.seconds, answer)
-            steal = steal_ms() - steal0
+            steal = (steal_s() - steal0) * 1e3
             status = sim.control.status()
         finally:
             if h is not None:

@@ -223,10 +223,10 @@ class RealtimeLoop:
             s.reset()
         return s
 
-    def _fill(self, kind: OutputKind, shaped, psi) -> None:
+    def _fill(self, kind: OutputKind, shaped, psi, mid: int) -> None:
         """Write the shaped output into the command record as rci-wire.md section 5 says."""
         cmd = self._cmd
-        self._cmd_id[...] = self._probe.message_id()
+        self._cmd_id[...] = mid
         if kind is OutputKind.JOINT:
             self.packing.pack(self._cmd_q, shaped)
             np.copyto(self._cmd_pose, self._state_pose)
@@ -316,7 +316,7 @@ class RealtimeLoop:
         t_state = perf()
         spin_lead = int((cycle - cfg.spin) * 1e9) if cfg.spin > 0 else None
         behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
-        probe, MOVE = self._probe, int(wire.RobotMode.MOVE)
+        probe, move_mode = self._probe, int(wire.RobotMode.MOVE)
         while True:
             spin_after = None if spin_lead is None else (t_state + spin_lead - perf()) * 1e-9
             if not self._receive(cfg.state_timeout, spin_after):
@@ -338,7 +338,7 @@ class RealtimeLoop:
                 self.stats.stale += 1
                 self._unanswered(self._state)
                 continue
-            if probe.robot_mode() == MOVE:
+            if probe.robot_mode() == move_mode:
                 seen_move = True
             elif seen_move:
                 self._unanswered(self._state)
@@ -393,7 +393,7 @@ class RealtimeLoop:
                     failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
                 if failed:
                     finishing = True
-            self._fill(kind, shaped, psi)
+            self._fill(kind, shaped, psi, mid)
             self.udp.send_command(self._cmd)
             self.stats.add(perf() - t_state)
             self._log()

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rci_driver import wire
+from rci_driver.motion import cycles_of
 
 from . import bagread
 
@@ -91,8 +92,9 @@ def segments(cycles: dict) -> list[Segment]:
 class _Replayer:
     """The control() callback: the recorded q_c by message_id offset; keeps what it measured."""
 
-    def __init__(self, offsets: np.ndarray, q_c: np.ndarray) -> None:
+    def __init__(self, offsets: np.ndarray, q_c: np.ndarray, cycle_time: float) -> None:
         self.offsets = offsets
+        self.cycle_time = cycle_time
         self.q_c = q_c
         self.at = -1  # this run's offset of the current state
         self.measured: list[tuple[int, np.ndarray]] = []
@@ -100,7 +102,7 @@ class _Replayer:
     def __call__(self, state, dt):
         from rci_driver.loop import MotionFinished
 
-        steps = max(1, round(dt / 0.001))
+        steps = cycles_of(dt, self.cycle_time)
         self.at = 0 if self.at < 0 else self.at + steps
         self.measured.append((self.at, state.q.copy()))
         if self.at >= self.offsets[-1]:
@@ -156,7 +158,7 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
                 q_rec, q_c = cycles["q"][sl], cycles["q_c"][sl]
                 sim.control.set_joint_positions(q_rec[0])
                 _settle(robot, q_rec[0])
-                replayer = _Replayer(offsets, q_c)
+                replayer = _Replayer(offsets, q_c, robot.spec.cycle_time)
                 robot.start_move(wire.ControllerMode.JOINT_POSITION,
                                  wire.StartMotionMode.JOINT_POSITION)
                 try:
