@@ -29,7 +29,7 @@ test: setup
 
 # Stamps in the venv make a no-op setup take well under a second; each step reruns only when
 # its inputs change.
-setup: $(VENV_ABS)/.stamp-package
+setup: $(VENV_ABS)/.stamp-package $(VENV_ABS)/.stamp-tf2_msgs
 
 $(PY):
 	$(PYTHON) -m venv $(VENV_ABS)
@@ -42,6 +42,17 @@ $(VENV_ABS)/.stamp-requirements: requirements.txt | $(PY)
 # The CMake build folder lives in the venv so that changing one interface rebuilds little.
 $(VENV_ABS)/.stamp-rci_msgs: $(VENV_ABS)/.stamp-requirements $(MSGS_SOURCES)
 	$(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/rci_msgs ./rci_msgs
+	touch $@
+
+# tf2_msgs (TFMessage, upstream fields): built only where the environment has none (the PyPI
+# wheels); a tf2_msgs of the system is used as it is. Ours (pip name ros-tf2-msgs-subset) is
+# rebuilt when its sources change.
+TF2_MSGS_SOURCES := $(wildcard interfaces/tf2_msgs/msg/*.msg) interfaces/tf2_msgs/CMakeLists.txt \
+	interfaces/tf2_msgs/package.xml interfaces/tf2_msgs/pyproject.toml
+$(VENV_ABS)/.stamp-tf2_msgs: $(VENV_ABS)/.stamp-requirements $(TF2_MSGS_SOURCES)
+	@if $(PY) -c "import tf2_msgs" 2>/dev/null && ! $(PIP) show -q ros-tf2-msgs-subset >/dev/null 2>&1; \
+	then echo "tf2_msgs: the system's is used"; \
+	else $(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/tf2_msgs ./interfaces/tf2_msgs; fi
 	touch $@
 
 # rci_driver itself, editable (code changes need no reinstall; entry points do). pip's editable
