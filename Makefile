@@ -29,7 +29,7 @@ test: setup
 
 # Stamps in the venv make a no-op setup take well under a second; each step reruns only when
 # its inputs change.
-setup: $(VENV_ABS)/.stamp-package $(VENV_ABS)/.stamp-tf2_msgs
+setup: $(VENV_ABS)/.stamp-package $(VENV_ABS)/.stamp-tf2_msgs $(VENV_ABS)/.stamp-control_msgs
 
 $(PY):
 	$(PYTHON) -m venv $(VENV_ABS)
@@ -53,6 +53,18 @@ $(VENV_ABS)/.stamp-tf2_msgs: $(VENV_ABS)/.stamp-requirements $(TF2_MSGS_SOURCES)
 	@if $(PY) -c "import tf2_msgs" 2>/dev/null && ! $(PIP) show -q ros-tf2-msgs-subset >/dev/null 2>&1; \
 	then echo "tf2_msgs: the system's is used"; \
 	else $(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/tf2_msgs ./interfaces/tf2_msgs; fi
+	touch $@
+
+# control_msgs (FollowJointTrajectory, JointTolerance, JointComponentTolerance; 5.8.0 fields):
+# built only where the environment has none (the PyPI wheels), like tf2_msgs above. Ours (pip
+# name ros-control-msgs-subset) is rebuilt when its sources change.
+CONTROL_MSGS_SOURCES := $(wildcard interfaces/control_msgs/msg/*.msg interfaces/control_msgs/action/*.action) \
+	interfaces/control_msgs/CMakeLists.txt interfaces/control_msgs/package.xml \
+	interfaces/control_msgs/pyproject.toml
+$(VENV_ABS)/.stamp-control_msgs: $(VENV_ABS)/.stamp-requirements $(CONTROL_MSGS_SOURCES)
+	@if $(PY) -c "import control_msgs" 2>/dev/null && ! $(PIP) show -q ros-control-msgs-subset >/dev/null 2>&1; \
+	then echo "control_msgs: the system's is used"; \
+	else $(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/control_msgs ./interfaces/control_msgs; fi
 	touch $@
 
 # rci_driver itself, editable (code changes need no reinstall; entry points do). pip's editable
