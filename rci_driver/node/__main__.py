@@ -20,6 +20,7 @@ from rci_driver.errors import ArgumentError, RciError
 from rci_driver.spec import load_spec
 
 from . import params as P
+from .description import PARAMETER as DESCRIPTION
 from .recording_bridge import SessionLog
 
 
@@ -86,6 +87,11 @@ def on_set(node: Node, plugins: dict, driver_ref: list):
                                             problem="is unknown")
                     spec = spec_cache.setdefault("spec", driver_ref[0].spec)
                     plugins[plugin].cls.parameters[pname].check(p.name, p.value, spec)
+                elif p.name == DESCRIPTION:  # the driver's own update only
+                    why = (driver_ref[0].description.refusal(p.value) if driver_ref
+                           else f"{p.name} is not ready")
+                    if why:
+                        return SetParametersResult(successful=False, reason=why)
                 else:
                     return SetParametersResult(successful=False, reason=(
                         f"{p.name} takes effect at start only; restart the node to change it"))

@@ -28,12 +28,14 @@ from rci_msgs.msg import ControllerState, IOState, LinkStatistics
 from . import diagnostics
 from .actions import Actions
 from .commands import CommandRouter
+from .description import DescriptionPublisher
 from .manager import ControllerManager
 from .params import RATES
 from .publishers import StatePublisher
 from .recording_bridge import SessionBag, SessionLog
 from .services import Services
 from .status import StatusReader
+from .tf_publisher import TfPublisher
 
 LOG_CAPACITY = 16384  # cycles of the loop's log ring (16 s at 1 kHz)
 RECONNECT_FIRST, RECONNECT_MAX = 0.25, 4.0  # s between TCP connection attempts, doubling
@@ -173,6 +175,11 @@ class Driver:
                                         lambda: (self.motor_power, self.safety_stop,
                                                  self.robot.tcp.connected),
                                         self._error_onset, create_publisher=publisher)
+        prefix = self.cfg["joint_prefix"]  # also the prefix of every link / TF frame
+        self.description = DescriptionPublisher(node, self.spec, prefix, self.robot.model,
+                                                latched_qos(), publisher)
+        self.publisher.on_joint_states = TfPublisher(node, self.spec, prefix, self.robot.model,
+                                                     publisher).publish
         self.commands = CommandRouter(self)
         self.services = Services(self, executor)
         self.actions = Actions(self, executor)

@@ -70,6 +70,7 @@ class StatePublisher:
         self._robot_mode: int | None = None
         self._errors_seen = False
         self.published = dict.fromkeys(self._last_id, 0)
+        self.on_joint_states = None  # (state, stamp) after each joint_states message: TF
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rci-publisher", daemon=True)
 
@@ -175,6 +176,8 @@ class StatePublisher:
         msg.header.stamp = stamp
         convert.fill_joint_state(msg, state)
         self.pub["joint_states"].publish(msg)
+        if self.on_joint_states is not None:
+            self.on_joint_states(state, stamp)
 
     def _robot_state(self, state, rec, stamp, connected) -> None:
         msg = self._rs  # reused: publish() serialises before it returns
