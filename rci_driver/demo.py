@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -48,11 +49,10 @@ def demo_python(sim: SimProcess, cycles: int) -> None:
         _say(f"move_l 5 cm up done, TCP z = {robot.read_state().toolTobase_pos_m[2, 3]:.4f} m")
 
 
-def demo_ros(sim: SimProcess, cycles: int, forever: bool) -> int:
+def demo_ros(sim: SimProcess, cycles: int, forever: bool, folder: Path) -> int:
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.node import Node
-    from sensor_msgs.msg import JointState
 
     from rci_msgs.action import MoveJoints
     from rci_msgs.srv import SetMotorPower
@@ -60,14 +60,13 @@ def demo_ros(sim: SimProcess, cycles: int, forever: bool) -> int:
     args = [sys.executable, "-m", "rci_driver.node", "--ros-args",
             "-p", f"robot_address:={sim.address}", "-p", f"robot_port:={sim.port}",
             "-p", f"local_address:={sim.client_address}", "-p", f"local_port:={sim.client_port}",
-            "-p", f"robot_model:={sim.model}"]
+            "-p", f"robot_model:={sim.model}", "-p", f"recording.folder:={folder}"]
     _say("starting the driver: " + " ".join(args[1:]))
     driver = subprocess.Popen(args)
     rclpy.init()
     node = Node("rci_demo")
+    code = 1
     try:
-        latest: list = []
-        node.create_subscription(JointState, "joint_states", lambda m: latest.append(m), 10)
         power = node.create_client(SetMotorPower, "/rci_driver/set_motor_power")
         if not power.wait_for_service(timeout_sec=30.0):
             _say("the driver did not come up")
@@ -77,6 +76,7 @@ def demo_ros(sim: SimProcess, cycles: int, forever: bool) -> int:
         _say(f"set_motor_power: {future.result().message or future.result().success}")
         mover = ActionClient(node, MoveJoints, "/rci_driver/move_joints")
         mover.wait_for_server(timeout_sec=10.0)
+        before = sim.control.status()["counters"]
         k = 0
         while forever or k < cycles:
             k += 1
@@ -91,23 +91,36 @@ def demo_ros(sim: SimProcess, cycles: int, forever: bool) -> int:
                 done = handle.get_result_async()
                 rclpy.spin_until_future_complete(node, done, timeout_sec=30.0)
                 res = done.result().result
-                latest.clear()
-                deadline = time.monotonic() + 2.0
-                while not latest and time.monotonic() < deadline:
-                    rclpy.spin_once(node, timeout_sec=0.1)
-                js = latest[-1] if latest else None
-                _say(f"cycle {k}: MoveJoints to {name}: success={res.success} {res.message} "
-                     f"joint_states {len(js.position) if js else 0} joints, q = "
-                     f"{np.round(js.position, 3).tolist() if js else '?'}")
-        return 0
+                final = np.array(res.final_positions)
+                error = np.abs(final - goal).max() if final.size == goal.size else float("nan")
+                _say(f"cycle {k}: MoveJoints to {name}: success={res.success}"
+                     f"{' ' + res.message if res.message else ''}; final q = "
+                     f"{np.round(final, 4).tolist()}, largest error to the goal "
+                     f"{error * 1e3:.3f} mrad")
+                if not res.success:
+                    return 1
+        after = sim.control.status()["counters"]
+        executed = after["commands_executed"] - before["commands_executed"]
+        missed = after["missed_cycles"] - before["missed_cycles"]
+        _say(f"simulator, while the driver commanded: {executed} commands executed, {missed} "
+             f"cycles missed, success {100.0 * executed / max(1, executed + missed):.2f} %")
+        code = 0
+        return code
     finally:
         node.destroy_node()
         rclpy.shutdown()
         driver.send_signal(signal.SIGINT)
         try:
-            driver.wait(10)
+            driver.wait(20)
         except subprocess.TimeoutExpired:
             driver.kill()
+        if driver.returncode != 0:
+            _say(f"the driver exited with status {driver.returncode}")
+
+
+def newest_bag(folder: Path, since: float) -> Path | None:
+    bags = [b for b in folder.glob("*_rci_driver") if b.stat().st_mtime >= since]
+    return max(bags, key=lambda b: b.stat().st_mtime) if bags else None
 
 
 def main() -> int:
@@ -119,8 +132,12 @@ def main() -> int:
                     help="the simulator's consecutive missed cycles before bit 19 (default 100: "
                          "virtual machines can stall a guest for ~20 ms, and the demo should "
                          "show the driver, not the host; a real controller's is set on its HMI)")
+    ap.add_argument("--recordings", default="recordings",
+                    help="folder of the driver's session bags (default ./recordings)")
     args = ap.parse_args()
     os.environ.setdefault("RCI_DRIVER_LOOPBACK_ONLY", "1")
+    folder = Path(args.recordings).resolve()
+    t0 = time.time()
     with SimProcess("xMatePro7", loss_threshold=args.loss_threshold) as sim:
         _say(f"simulated xMatePro7 on {sim.address}:{sim.port}, streaming to "
              f"{sim.client_address}:{sim.client_port}")
@@ -129,13 +146,16 @@ def main() -> int:
                 demo_python(sim, args.cycles)
                 code = 0
             else:
-                code = demo_ros(sim, args.cycles, args.forever)
+                code = demo_ros(sim, args.cycles, args.forever, folder)
         except KeyboardInterrupt:
             code = 0
         st = sim.control.status()
-        _say(f"simulator: {st['counters']['states_sent']} states sent, success rate "
-             f"{st['success_rate'] * 100:.2f} %, errors {st['errors'] or 'none'}")
-        time.sleep(0.1)
+        _say(f"simulator: {st['counters']['states_sent']} states sent, errors "
+             f"{st['errors'] or 'none'}")
+    bag = None if args.no_ros else newest_bag(folder, t0)
+    if bag is not None:
+        _say(f"the session is recorded in {bag}")
+        _say(f"its report: python -m rci_driver.recording.report {bag}")
     return code
 
 

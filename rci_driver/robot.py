@@ -24,6 +24,7 @@ from rci_driver.errors import (
     CommandTimeout,
     NotConnected,
     ProtocolError,
+    RciError,
     command_title,
 )
 from rci_driver.link import TcpLink, UdpLink, UdpStats
@@ -69,6 +70,7 @@ class Robot:
         self._udp: UdpLink | None = None
         self._state_source = state_source
         self._model = None
+        self._motion_started = False  # a StartMove of ours that no StopMove has ended yet
         lenient = state_source is not None and not wait_for_controller
         self._tcp = TcpLink(address, port, tcp_timeout, connect=not lenient)
         if lenient:
@@ -191,7 +193,15 @@ class Robot:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        """Leaving the block, normally or by an exception, ends a motion this client started:
+        the next program then finds the controller idle, not in a motion nobody commands."""
+        try:
+            if self._motion_started and self._tcp.connected:
+                self.stop_move()
+        except RciError:
+            pass  # the exception that left the block (if any) is the one to report
+        finally:
+            self.close()
 
     # -----------------------------------------------------------------------------------------
     # Plumbing
@@ -238,6 +248,11 @@ class Robot:
         mm = validate.enum("motion_mode", wire.StartMotionMode, motion_mode)
         want = wire.START_TO_STATE_MOTION[mm]
         self._call(C.START_MOVE, controller_mode=int(cm), motion_mode=int(mm))
+        if self._udp is not None:
+            # Every state queued now was sent before the reply, so before the modes could show;
+            # one of them may still show the modes of the previous motion (its last cycles).
+            self._udp.drain()
+        self._motion_started = True
         limit = self.state_timeout if timeout is None else float(timeout)
         deadline = time.monotonic() + limit
         rec = self._state
@@ -265,6 +280,7 @@ class Robot:
 
     def stop_move(self) -> None:
         self._call(C.STOP_MOVE)
+        self._motion_started = False
 
     def automatic_error_recovery(self) -> None:
         """Clear a reflex (error bits) so motion can start again."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import multiprocessing as mp
+import signal
 import time
 import traceback
 
@@ -287,6 +288,12 @@ class _Child:
 
 
 def _child_main(cfg: dict, names: dict, conn) -> None:
+    # The parent ends the child (a "quit" on the pipe, after it has read the last cycles out of
+    # the ring): a Ctrl-C or SIGTERM sent to the whole process group must not end it first, or
+    # the end of the session would be missing from the recording. If the parent dies, the pipe
+    # reaches EOF and the child ends on its next poll.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _Child(cfg, names, conn).main()
 
 
@@ -392,7 +399,9 @@ class RealtimeProcess:
         """(records, new tail, lost) of LOG_DTYPE since `tail` (start at 0)."""
         return self.ring.read_since(tail, max_records)
 
-    def close(self) -> None:
+    def stop(self) -> None:
+        """End the child; the ring and snapshots stay readable (the last cycles can still be
+        read out for the recording) until close()."""
         if self._conn is not None:
             try:
                 self._conn.send(("quit",))
@@ -404,5 +413,8 @@ class RealtimeProcess:
                 self._proc.kill()
                 self._proc.join(1.0)
             self._proc = None
+
+    def close(self) -> None:
+        self.stop()
         for block in (self.status_shm, self.setpoint_shm, self.ring):
             block.close()

@@ -107,6 +107,7 @@ class NodeUnderTest:
         self.proc: subprocess.Popen | None = None
         self._log = None
         self._tmp = None
+        self._clients: dict = {}
 
     # -- life ---------------------------------------------------------------------------------
     def start(self, timeout: float = 30.0) -> NodeUnderTest:
@@ -156,14 +157,13 @@ class NodeUnderTest:
     def wait_ready(self, timeout: float) -> None:
         from rci_msgs.srv import ListControllers
 
-        cli = self.client.create_client(ListControllers, f"{self.node_name}/list_controllers")
+        cli = self.service_client(ListControllers, "list_controllers")
         deadline = time.monotonic() + timeout
         while not cli.wait_for_service(0.2):
             if self.proc.poll() is not None:
                 raise RuntimeError(f"the node exited with {self.proc.returncode}:\n{self.output()}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the node did not come up in {timeout} s:\n{self.output()}")
-        self.client.destroy_client(cli)
 
     def output(self) -> str:
         if self._log is None:
@@ -175,20 +175,26 @@ class NodeUnderTest:
         self._log.seek(pos)
         return text
 
-    def stop(self) -> int | None:
+    def stop(self, sig: int = signal.SIGINT) -> int | None:
+        """End the node with `sig` (as Ctrl-C does by default), then the client: its executor
+        is shut down and its thread joined before the node and its entities are destroyed
+        (destroying an entity while another thread spins the executor invalidates its wait
+        set)."""
         rc = None
         if self.proc is not None:
             if self.proc.poll() is None:
-                self.proc.send_signal(signal.SIGINT)
+                self.proc.send_signal(sig)
                 try:
-                    self.proc.wait(10)
+                    self.proc.wait(15)
                 except subprocess.TimeoutExpired:
                     self.proc.kill()
                     self.proc.wait(5)
             rc = self.proc.returncode
         if getattr(self, "executor", None) is not None:
-            self.executor.shutdown(1.0)
+            self.executor.shutdown(5.0)
+            self._spin.join(5.0)
             self.client.destroy_node()
+            self.executor = None
         if self.sim is not None:
             self.sim.stop()
         if self._tmp is not None:
@@ -196,21 +202,31 @@ class NodeUnderTest:
         return rc
 
     # -- ROS helpers --------------------------------------------------------------------------
+    def service_client(self, srv_type, name: str):
+        """One client per service for the rig's life: created while the executor spins (that
+        is safe), destroyed only with the client node in stop()."""
+        key = (srv_type, name)
+        if key not in self._clients:
+            full = name if name.startswith("/") else f"{self.node_name}/{name}"
+            self._clients[key] = self.client.create_client(srv_type, full)
+        return self._clients[key]
+
+    def action_client(self, action_type, name: str):
+        """One action client per action for the rig's life (see service_client)."""
+        from rclpy.action import ActionClient
+
+        key = (action_type, name)
+        if key not in self._clients:
+            full = name if name.startswith("/") else f"{self.node_name}/{name}"
+            self._clients[key] = ActionClient(self.client, action_type, full)
+        return self._clients[key]
+
     def call(self, srv_type, name: str, /, request=None, timeout: float = 15.0, **fields):
-        cli = self.client.create_client(srv_type, f"{self.node_name}/{name}")
-        try:
-            if not cli.wait_for_service(timeout):
-                raise TimeoutError(f"service {name} not available")
-            req = request if request is not None else srv_type.Request(**fields)
-            fut = cli.call_async(req)
-            deadline = time.monotonic() + timeout
-            while not fut.done():
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"service {name}: no response in {timeout} s")
-                time.sleep(0.005)
-            return fut.result()
-        finally:
-            self.client.destroy_client(cli)
+        cli = self.service_client(srv_type, name)
+        if not cli.wait_for_service(timeout):
+            raise TimeoutError(f"service {name} not available")
+        req = request if request is not None else srv_type.Request(**fields)
+        return wait_future(cli.call_async(req), timeout, f"service {name}")
 
     def topic(self, name: str) -> str:
         """A topic of the node: "joint_states" -> /<ns>/joint_states, "~/x" -> node's private."""
@@ -241,3 +257,13 @@ def format_param(v) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ",".join(format_param(x) for x in v) + "]"
     return repr(v)
+
+
+def wait_future(fut, timeout: float, what: str = "future"):
+    """The result of an rclpy future completed by the executor thread; TimeoutError naming
+    `what` after `timeout` s."""
+    done = threading.Event()
+    fut.add_done_callback(lambda _f: done.set())
+    if not done.wait(timeout):
+        raise TimeoutError(f"{what}: no response in {timeout} s")
+    return fut.result()

@@ -465,6 +465,8 @@ def test_every_controller_parameter_is_checked():
     ("robot_port", "abc", "parameter robot_port = 'abc' is not an integer"),
     ("at_connect.tcp.orientation", [0.0, 0.0, 0.0, 0.0],
      "parameter at_connect.tcp.orientation has norm 0; allowed: a unit quaternion"),
+    ("recording.folder", "/proc/rci_bags",
+     "parameter recording.folder = '/proc/rci_bags' cannot be written"),
 ])
 def test_bad_parameter_at_start_exits_naming_it(ros_environment, name, value, words):
     args = [sys.executable, "-m", "rci_driver.node", "--ros-args", "-p",

@@ -71,3 +71,41 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
     assert bit19.any() and not bit19[-100:].any()  # the fault, and the recovery after it
     after = cycles["t"] > t_last
     assert cycles["command_sent"][~after].sum() > 1000
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs: a disk that fills within a few seconds of recording (root only)."""
+    import subprocess
+
+    folder = tmp_path / "disk"
+    folder.mkdir()
+    out = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(folder)],
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {out.stderr.strip()}")
+    yield folder
+    subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+def test_a_disk_that_fills_shows_in_diagnostics_while_control_goes_on(small_disk):
+    from fault_support import wait_diagnostic
+
+    rig = make_rig(recording=small_disk, params={"joint_states_rate": 1000.0,
+                                                 "robot_state_rate": 1000.0})
+    try:
+        reset(rig)
+        switch(rig, "test_sine")
+        level, message, _ = wait_diagnostic(rig, "recording", lambda lv, *_: lv == 2,
+                                            timeout=30.0)
+        assert "writing the bag failed" in message and "No space left" in message, message
+        before = status(rig)["counters"]["commands_executed"]
+        wait_for(lambda s: s["counters"]["commands_executed"] > before + 500, rig,
+                 what="the motion going on with the disk full")
+        s = status(rig)
+        assert s["moving"] and not s["errors"], s
+        state = rig.controller_state.latest()
+        assert state.name == "test_sine" and state.status == "running", state
+    finally:
+        rc = rig.stop()
+    assert rc == 0, rig.output()[-3000:]

@@ -10,12 +10,11 @@ import time
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest
+from node_harness import NodeUnderTest, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 
 from geometry_msgs.msg import Pose, PoseStamped, WrenchStamped  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -74,28 +73,17 @@ def switch(rig, name: str) -> S.SwitchController.Response:
 
 
 def action(rig, kind, name: str, goal, cancel_after: float | None = None, timeout=30.0):
-    client = ActionClient(rig.client, kind, f"{rig.node_name}/{name}")
-    try:
-        assert client.wait_for_server(10.0)
-        feedback = []
-        fut = client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
-        handle = _wait(fut, 10.0)
-        assert handle.accepted
-        if cancel_after is not None:
-            time.sleep(cancel_after)
-            _wait(handle.cancel_goal_async(), 10.0)
-        res = _wait(handle.get_result_async(), timeout)
-        return res.status, res.result, feedback
-    finally:
-        client.destroy()
-
-
-def _wait(fut, timeout: float):
-    deadline = time.monotonic() + timeout
-    while not fut.done():
-        assert time.monotonic() < deadline, "future timed out"
-        time.sleep(0.005)
-    return fut.result()
+    client = rig.action_client(kind, name)
+    assert client.wait_for_server(10.0)
+    feedback = []
+    fut = client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
+    handle = wait_future(fut, 10.0, f"{name} goal")
+    assert handle.accepted
+    if cancel_after is not None:
+        time.sleep(cancel_after)  # how far into the motion the cancel comes (not a wait)
+        wait_future(handle.cancel_goal_async(), 10.0, f"{name} cancel")
+    res = wait_future(handle.get_result_async(), timeout, f"{name} result")
+    return res.status, res.result, feedback
 
 
 def wait_progress(feedback: list, timeout: float = 2.0) -> None:

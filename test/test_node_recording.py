@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from node_harness import NodeUnderTest
+from node_harness import NodeUnderTest, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -90,24 +90,13 @@ def call(rig, sess, srv_type, name: str, type_name: str, **fields):
 
 
 def move_joints(rig, sess, positions: list[float]):
-    from rclpy.action import ActionClient
-
     from rci_msgs.action import MoveJoints
 
-    # kept until the client node goes (destroying it while the executor spins can race)
-    client = ActionClient(rig.client, MoveJoints, f"{NODE}/move_joints")
+    client = rig.action_client(MoveJoints, f"{NODE}/move_joints")
     assert client.wait_for_server(10.0)
     goal = MoveJoints.Goal(positions=positions, speed_factor=0.3)
-    fut = client.send_goal_async(goal)
-    deadline = time.monotonic() + 30.0
-    while not fut.done():
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-    res = fut.result().get_result_async()
-    while not res.done():
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
-    result = res.result().result
+    handle = wait_future(client.send_goal_async(goal), 30.0, "move_joints goal")
+    result = wait_future(handle.get_result_async(), 30.0, "move_joints result").result
     sess.calls.append((f"{NODE}/move_joints", "rci_msgs/action/MoveJoints", goal, result))
     return result
 

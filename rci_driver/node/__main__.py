@@ -8,12 +8,15 @@ EventsExecutor of this rclpy did not run action goals). Exit status: 0 after a n
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from rci_driver.controllers.registry import discover
 from rci_driver.errors import ArgumentError, RciError
@@ -22,6 +25,8 @@ from rci_driver.spec import load_spec
 from . import params as P
 from .description import PARAMETER as DESCRIPTION
 from .recording_bridge import SessionLog
+
+SPIN_TIMEOUT = 0.05  # s: how soon the spin loop sees a shutdown signal
 
 
 def declare(node: Node) -> tuple[dict, dict, dict]:
@@ -108,7 +113,14 @@ def on_set(node: Node, plugins: dict, driver_ref: list):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    # rclpy's own handlers would shut the context down on SIGINT/SIGTERM before the driver
+    # closes: the end of the session would miss the bag and the log lines of the shutdown would
+    # fail ("publisher's context is invalid"). Ours only ask the spin loop to end; the driver
+    # then closes with the context still valid, and rclpy shuts down last.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = Node(P.NODE_NAME)
     log = SessionLog.install(node)  # keeps its lines for the session bag (recording_bridge)
     executor = SingleThreadedExecutor()
@@ -128,7 +140,10 @@ def main(args=None) -> int:
         executor.add_node(node)
         log.info(f"rci_driver ready: {len(plugins)} controller plugins "
                  f"({', '.join(plugins)}); services under {node.get_fully_qualified_name()}/")
-        executor.spin()
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+        if stop.is_set():
+            log.info("shutting down (signal)")
     except P.ConfigError as e:
         log.fatal(str(e))
         code = 2
@@ -143,6 +158,8 @@ def main(args=None) -> int:
         executor.shutdown(0.5)
         node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
 
 

@@ -30,7 +30,7 @@ from .actions import Actions
 from .commands import CommandRouter
 from .description import DescriptionPublisher
 from .manager import ControllerManager
-from .params import RATES
+from .params import RATES, ConfigError
 from .publishers import StatePublisher
 from .recording_bridge import SessionBag, SessionLog
 from .services import Services
@@ -332,8 +332,14 @@ class Driver:
             return SessionBag(self.node, None)
         from rci_driver.recording import Recorder
 
-        rec = Recorder(self.cfg["recording.folder"], session_name="rci_driver",
-                       model=self.spec.model, frame_id=self.cfg["base_frame"])
+        folder = self.cfg["recording.folder"]
+        try:
+            rec = Recorder(folder, session_name="rci_driver", model=self.spec.model,
+                           frame_id=self.cfg["base_frame"])
+        except OSError as e:  # a bad parameter like any other: exit status 2, naming it
+            raise ConfigError(f"parameter recording.folder = {folder!r} cannot be written: "
+                              f"{e.strerror or e}; allowed: a folder this user can create and "
+                              "write (or recording.enabled: false)") from None
         rec.write_parameters({k: v for k, v in self.cfg.items()})
         rec.write_robot_model(self.spec)
         bag = SessionBag(self.node, rec)
@@ -342,8 +348,18 @@ class Driver:
 
     # -- shutdown -------------------------------------------------------------------------------
     def close(self) -> None:
+        """Stop the controller, then the real-time child, then read its last cycles out of the
+        ring into the bag, and close the bag: every cycle the child received is recorded."""
         self._closed.set()
-        for part in ("manager", "publisher", "commands"):
+        manager = getattr(self, "manager", None)
+        if manager is not None:
+            try:
+                manager.close()
+            except Exception as e:  # noqa: BLE001 - close the rest anyway
+                self.log.error(f"closing manager: {e}")
+        if self.rtp is not None:
+            self.rtp.stop()
+        for part in ("publisher", "commands"):
             obj = getattr(self, part, None)
             if obj is not None:
                 try:

@@ -71,15 +71,32 @@ class StatePublisher:
         self._errors_seen = False
         self.published = dict.fromkeys(self._last_id, 0)
         self.on_joint_states = None  # (state, stamp) after each joint_states message: TF
+        self._tail = 0  # the next ring record to read (start(), this thread, then close())
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rci-publisher", daemon=True)
 
     def start(self) -> None:
+        """The states the child received before (while the driver connected) go into the
+        recording only: published now they would be stale."""
+        head = self.rtp.ring.head
+        if self.recorder is None:
+            self._tail = head
+        while self._tail < head:
+            records, self._tail, lost = self.rtp.read_log(self._tail, min(BATCH, head - self._tail))
+            self.recorder.write_loop_records(records, lost)
         self._thread.start()
 
     def close(self) -> None:
+        """Stop publishing, then hand what is left in the ring to the recorder: after the
+        real-time child has stopped (Driver.close), that is the end of the session."""
         self._stop.set()
         self._thread.join(2.0)
+        if self.recorder is not None and not self._thread.is_alive():
+            while True:
+                records, self._tail, lost = self.rtp.read_log(self._tail, BATCH)
+                if not (len(records) or lost):
+                    break
+                self.recorder.write_loop_records(records, lost)
 
     # -- the loop ---------------------------------------------------------------------------------
     def _periods(self) -> dict[str, int]:
@@ -95,7 +112,6 @@ class StatePublisher:
         next_diag = time.monotonic()
         next_monitor = time.monotonic()
         next_stale = 0.0
-        tail = self.rtp.ring.head
         last_record = time.monotonic()
         last_state = None
         while not self._stop.is_set():
@@ -109,7 +125,7 @@ class StatePublisher:
                 if not self._guard("diagnostics", self.diagnostics_cb):
                     return
             periods = self._periods()
-            records, tail, lost = self.rtp.read_log(tail, BATCH)
+            records, self._tail, lost = self.rtp.read_log(self._tail, BATCH)
             if self.recorder is not None and (len(records) or lost):
                 self.recorder.write_loop_records(records, lost)  # queued; never blocks
             if len(records):
