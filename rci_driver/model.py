@@ -57,7 +57,10 @@ _PARALLEL_EPS = 1e-9  # |u x z| below this: S->W is vertical, use base x as the 
 _STRETCHED_EPS = 1e-9  # distance of E from line S-W below this (m): psi undefined
 _NEAREST_TOL = 1e-4  # rad: null-space step left when IK stops pulling towards the seed
 _STALL_ITERS = 15  # IK iterations without a 1 % better residual before a run gives up
-_TRACK_ITERS = 3  # ik_track: damped least squares steps before falling back to ik()
+# ik_track: damping floor (lambda^2, m^2 / rad^2): below a singular value of ~1e-3 a component
+# is damped rather than amplified; above ~3e-2 the step is within 0.1 % of the undamped one
+_TRACK_DAMPING = 1e-6
+_TRACK_ACCEPT = 1e-5  # ik_track: residual (m, rad) accepted when the damped run stalls
 
 
 class IKError(ValueError):
@@ -331,13 +334,39 @@ class RobotModel:
     # -- inverse kinematics ------------------------------------------------------------------
 
     def ik_track(self, pose: np.ndarray, q_prev: np.ndarray, psi: float | None = None,
-                 tol: float = 1e-6, max_iter: int = 100) -> np.ndarray:
-        """IK for a pose streamed at 1 kHz, close to the previous solution q_prev: a few damped
-        least squares steps from there (a small pose change converges in one or two), and the
-        full ik() only if they do not. No anchor pull: the minimum-norm step already stays
-        nearest to q_prev. The caller has validated pose (4x4 float) and psi."""
-        q, ok, _ = self._solve(pose, q_prev, psi, tol, _TRACK_ITERS)
-        return q if ok else self.ik(pose, q_prev, psi=psi, tol=tol, max_iter=max_iter)
+                 tol: float = 1e-6, max_iter: int = 100,
+                 max_step: np.ndarray | None = None) -> np.ndarray:
+        """IK for a pose streamed at 1 kHz: the solution on the branch of q_prev, continuous.
+
+        Damped least squares from q_prev, with a damping floor so that near a singularity the
+        joints that need not move do not move (a plain pseudo-inverse turns rounding noise in the
+        singular direction into large steps, e.g. joints 4 and 6 of a 6-joint arm at joint 5 =
+        0 trading rotation). On a 7-joint arm the elbow angle psi is held: the commanded one, or
+        else the present one of q_prev. If the damped run does not converge, an undamped one
+        from where it got. Never a restart elsewhere: a pose with no solution near q_prev raises
+        IKError. The caller has validated pose (4x4 float) and psi; near a singularity the
+        pose is reached to _TRACK_ACCEPT rather than tol.
+
+        `max_step` (rad per joint): the result is at most this far from q_prev. Through a wrist
+        singularity with a fixed orientation the exact solution swings joints 4 and 6 (xMate3,
+        joint 5 at 0: by the angle of joint 4); a controller moves them at its speed limit and
+        the pose lags meanwhile, the next calls catch up."""
+        if psi is None and self.n == 7:
+            cur, grad = self.elbow_gradient(q_prev)
+            if grad.any():  # psi is undefined with the arm stretched: leave the elbow free
+                psi = cur
+        q, ok, res = self._solve(pose, q_prev, psi, tol, max_iter, floor=_TRACK_DAMPING)
+        if not (ok or max(res[1], res[2], res[3]) < _TRACK_ACCEPT):
+            # (near a singularity the damping leaves a residual of a few um / urad)
+            q, ok, res = self._solve(pose, q, psi, tol, max_iter)
+        if ok or max(res[1], res[2], res[3]) < _TRACK_ACCEPT:
+            if max_step is not None:
+                np.clip(q, q_prev - max_step, q_prev + max_step, out=q)
+            return q
+        raise IKError(f"IK for {self.spec.model}: no solution near the previous joints reaches "
+                      f"the pose within the joint limits; best residual: position "
+                      f"{res[1]:.3g} m, rotation {res[2]:.3g} rad"
+                      + (f", elbow {res[3]:.3g} rad" if psi is not None else ""))
 
     def ik(self, pose: np.ndarray, q_seed, psi: float | None = None, tol: float = 1e-6,
            max_iter: int = 100) -> np.ndarray:
@@ -467,8 +496,9 @@ class RobotModel:
         out.sort(key=lambda c: float(np.sum((c - seed) ** 2)))
         return out, blocked
 
-    def _solve(self, T, q, psi, tol, max_iter, anchor=None):
+    def _solve(self, T, q, psi, tol, max_iter, anchor=None, floor: float = 0.0):
         """One damped least squares run; returns (q, converged, (cost, |ep|, |er|, |epsi|)).
+        `floor` is added to the damping (ik_track: no large steps near a singularity).
 
         anchor (7-joint, no psi): the self-motion is spent pulling q towards it, so the result
         is the solution nearest to the anchor (to _NEAREST_TOL), not just any nearby one.
@@ -501,7 +531,7 @@ class RobotModel:
             if done and not pull:
                 return q, True, res
             J = pin.getFrameJacobian(m, d, tcp, _LWA)
-            lam = 1e-2 * (ep * ep + er * er) + 1e-12
+            lam = 1e-2 * (ep * ep + er * er) + 1e-12 + floor
             A = J @ J.T
             A.flat[::7] += lam
             P = J.T @ np.linalg.inv(A)  # damped pseudo-inverse, n x 6

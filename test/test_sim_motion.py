@@ -131,7 +131,22 @@ def test_cartesian_impedance_pushes_with_the_desired_wrench(client):
 # -- which commands run -------------------------------------------------------------------------
 
 
-def test_stale_duplicate_and_future_ids_are_ignored(client, sim):
+def test_first_per_id_stale_duplicate_and_future_ids_are_ignored():
+    """The earlier rule (--command-policy first-per-id): only answers to the newest state or the
+    one before it run, each id once."""
+    with SimProcess("xMatePro7", loss_threshold=500, command_policy="first-per-id",
+                    extra_args=["--start-tolerance", "0.2"]) as sim:
+        sim.control.reset(motors_on=True)
+        client = RawClient(sim)
+        try:
+            with realtime():
+                _first_per_id_checks(client, sim)
+        finally:
+            client.close()
+
+
+def _first_per_id_checks(client, sim):
+    client.wait_state(lambda s: s["message_id"] > 100)  # room for the old ids below
     s0 = start(client, 0, 1)
     q0 = client.q(s0)
     far = q0 + 0.3
@@ -165,6 +180,67 @@ def test_stale_duplicate_and_future_ids_are_ignored(client, sim):
     time.sleep(0.05)
     c3 = sim.control.status()["counters"]
     assert c3["stale_commands"] - c2["stale_commands"] == 1
+
+
+def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
+    """rci-wire.md 6.7: at the start, answers to old states are skipped (stale at start) and
+    future ids ignored; once running, a resend with the same id and the next sample runs (a
+    resend executed), and of two commands in one cycle the newer runs (superseded)."""
+    assert sim.control.status()["command_policy"] == "arrival"
+    client.wait_state(lambda s: s["message_id"] > 100)  # room for the old ids below
+    s0 = start(client, 0, 1)
+    q0 = client.q(s0)
+    client.flush()
+    newest = int(client.recv_state()["message_id"])
+    for mid in (newest - 50, newest - 5, newest - 3, newest + 100_000):
+        client.send_command(client.joint_command(mid, q0 + 0.3))  # would be a jump: must not run
+    time.sleep(0.05)
+    st = sim.control.status()
+    c = st["counters"]
+    assert c["stale_at_start"] == 3 and c["future_commands"] == 1
+    assert c["commands_executed"] == 0 and not st["errors"]
+    # one fresh answer runs (the start), then a resend of its id carrying the next sample runs too
+    step = 1e-5
+    for _ in range(10):  # the test process may be too slow for the first try on a busy machine
+        s = client.fresh_state()
+        mid = int(s["message_id"])
+        client.send_command(client.joint_command(mid, q0))
+        time.sleep(0.01)
+        if sim.control.status()["counters"]["commands_executed"] == 1:
+            break
+    for k in range(1, 4):  # resends: same id, the next samples, about 1 ms apart
+        client.send_command(client.joint_command(mid, joint1(q0, k * step)))
+        time.sleep(0.001)
+    deadline = time.monotonic() + 2.0
+    while sim.control.status()["counters"]["commands_executed"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    st = sim.control.status()
+    c = st["counters"]
+    assert not st["errors"], st["last_error"]
+    assert c["resends_executed"] >= 1  # each cycle the newest arrival runs, whatever its id
+    assert c["resends_executed"] + c["superseded"] == 3
+    assert c["commands_executed"] == 1 + c["resends_executed"]
+    assert st["command_timing"]["resends_executed"] == c["resends_executed"]
+    # two answers in the same cycle: the newer runs, the older is superseded
+    before = c
+    s = client.fresh_state()
+    mid = int(s["message_id"])
+    client.send_command(client.joint_command(mid, joint1(q0, 4 * step)))
+    client.send_command(client.joint_command(mid, joint1(q0, 5 * step)))
+    time.sleep(0.05)
+    st = sim.control.status()
+    c = st["counters"]
+    assert not st["errors"], st["last_error"]
+    assert c["commands_executed"] - before["commands_executed"] >= 1
+    assert c["superseded"] > before["superseded"] or (
+        c["commands_executed"] - before["commands_executed"] == 2)
+    assert st["q_target"][0] == pytest.approx(q0[0] + 5 * step, abs=1e-9)
+    # an answer older than one that ran is a reordered datagram: never run
+    client.send_command(client.joint_command(mid - 2, q0 + 0.3))
+    time.sleep(0.05)
+    c2 = sim.control.status()["counters"]
+    assert c2["stale_commands"] == c["stale_commands"] + 1
+    assert c2["commands_executed"] == c["commands_executed"]
 
 
 def test_commands_outside_a_motion_are_not_executed(client, sim):
@@ -425,7 +501,7 @@ def test_vendor_start_burst_of_queued_answers_is_ignored_then_the_motion_runs(cl
         client.send_command(cmd)
     st = sim.control.status()
     assert not st["errors"], st["last_error"]
-    assert st["moving"] and st["counters"]["stale_commands"] > 50
+    assert st["moving"] and st["counters"]["stale_at_start"] > 50
     assert st["counters"]["commands_executed"] > 250
     assert np.abs(np.array(st["q"]) - q0).max() > 0.01  # it moved
 

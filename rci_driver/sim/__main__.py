@@ -8,7 +8,7 @@ import sys
 
 from rci_driver.spec import MODELS
 
-from .options import DEFAULT_ADDRESS, DEFAULT_CLIENT, DEFAULT_PORT, SimOptions
+from .options import COMMAND_POLICIES, DEFAULT_ADDRESS, DEFAULT_CLIENT, DEFAULT_PORT, SimOptions
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -66,6 +66,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--strict-start", action="store_true",
                    help="check the first commands as a start from rest (stricter than the vendor "
                         "client's queued-burst start allows)")
+    p.add_argument("--command-policy", choices=COMMAND_POLICIES,
+                   default=d["command_policy"].default,
+                   help="which command runs each cycle: the newest arrival whatever its id "
+                        "(arrival, rci-wire.md 6.7) or the first per id (first-per-id, the "
+                        "earlier rule) (default %(default)s)")
     p.add_argument("--arm-timeout", type=float, default=d["arm_timeout"].default,
                    help="s after StartMove until loss counting starts without a command "
                         "(default %(default)s)")
@@ -90,6 +95,7 @@ def options_from_args(argv: list[str] | None = None) -> SimOptions:
         control_port=a.control_port, any_source=a.any_source, loss_threshold=a.loss_threshold,
         rt_priority=a.rt_priority, initial_q=a.initial_q, motors_on=a.motors_on, seed=a.seed,
         start_tolerance=a.start_tolerance, strict_start=a.strict_start,
+        command_policy=a.command_policy,
         arm_timeout=a.arm_timeout, reboot_seconds=a.reboot_seconds,
         reboot_resets_id=a.reboot_resets_id, spin_us=a.spin_us,
         allow_non_loopback=a.allow_non_loopback, parent_pid=a.parent_pid)

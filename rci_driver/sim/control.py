@@ -138,6 +138,12 @@ class ControlHandler:
                 "virtual_guide": r.virtual_guide,
             },
             "counters": dict(r.counters),
+            "command_policy": o.command_policy,
+            # rci-wire.md 6.7 in four numbers (docs/sim.md, "Which command runs")
+            "command_timing": {"stale_at_start": r.counters["stale_at_start"],
+                               "resends_executed": r.counters["resends_executed"],
+                               "superseded": r.counters["superseded"],
+                               "missed": r.counters["missed_cycles"]},
             "requests": dict(srv.requests),
             "raw_sent": srv.raw_sent,
             "faults": srv.faults.as_dict(),
@@ -218,10 +224,18 @@ class ControlHandler:
             link.configure(reorder=rate)
         return self.server.faults.as_dict()
 
+    def op_set_hiccups(self, every_ms, min_ms=2.0, max_ms=8.0, mode: str = "delay",
+                       seed=None) -> dict:
+        """Every ~every_ms (0 = off) the state stream stalls for min_ms..max_ms (faults.Hiccups)."""
+        self.server.faults.hiccups.configure(float(every_ms) / 1e3, float(min_ms) / 1e3,
+                                             float(max_ms) / 1e3, str(mode), seed)
+        return self.server.faults.as_dict()["hiccups"]
+
     def op_clear_faults(self) -> None:
         f = self.server.faults
         f.state.clear()
         f.command.clear()
+        f.hiccups.clear()
         f.pause_until = 0.0
 
     def op_pause_stream(self, seconds) -> float:
@@ -259,7 +273,7 @@ class ControlHandler:
         r = self.server.robot
         for k in r.counters:
             r.counters[k] = 0
-        for name in ("state", "command"):
+        for name in ("state", "command", "hiccups"):
             stats = getattr(self.server.faults, name).stats
             for k in stats:
                 stats[k] = 0
@@ -367,6 +381,11 @@ class SimControl:
 
     def set_reorder_rate(self, rate: float, direction: str = "both") -> dict:
         return self.request("set_reorder_rate", rate=rate, direction=direction)
+
+    def set_hiccups(self, every_ms: float, min_ms: float = 2.0, max_ms: float = 8.0,
+                    mode: str = "delay", seed: int | None = None) -> dict:
+        return self.request("set_hiccups", every_ms=every_ms, min_ms=min_ms, max_ms=max_ms,
+                            mode=mode, seed=seed)
 
     def clear_faults(self) -> None:
         self.request("clear_faults")

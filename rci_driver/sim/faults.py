@@ -106,12 +106,72 @@ class LinkFaults:
         return out
 
 
+HICCUP_MODES = ("delay", "burst")
+
+
+class Hiccups:
+    """Now and then the state stream stalls for a few ms, as when a state reaches the client late
+    (rci-wire.md 6.3: the vendor client then re-sends). Every `every` s (uniformly 0.5..1.5 times
+    that) a hiccup of min..max s starts. Mode "delay": no state goes out during it and the
+    controller's message_id waits, so the state that ends it carries the next id, late (what the
+    vendor's own log shows). Mode "burst": the states are held and go out together at its end (a
+    queue on the way), ids unchanged. The controller goes on running commands meanwhile."""
+
+    def __init__(self, seed: int | None = 0) -> None:
+        self.rng = random.Random(seed)
+        self.every = self.min = self.max = 0.0
+        self.mode = "delay"
+        self.active = False
+        self.next_at = 0.0
+        self.until = 0.0
+        self.held: list[bytes] = []
+        self.stats = {"hiccups": 0, "states_held": 0}
+
+    def configure(self, every: float, min_s: float, max_s: float, mode: str,
+                  seed: int | None = None) -> None:
+        if mode not in HICCUP_MODES:
+            raise ValueError(f"mode {mode!r} is not one of {', '.join(HICCUP_MODES)}")
+        if every == 0.0:
+            self.clear()
+            return
+        if not 0.01 <= every <= 600.0:
+            raise ValueError(f"every {every * 1e3:g} ms must be within 10 ms..600 s (0 = off)")
+        if not 0.0 < min_s <= max_s <= 1.0:
+            raise ValueError(f"hiccup length {min_s * 1e3:g}..{max_s * 1e3:g} ms must satisfy "
+                             "0 < min <= max <= 1000 ms")
+        if seed is not None:
+            self.rng.seed(seed)
+        self.every, self.min, self.max, self.mode = float(every), float(min_s), float(max_s), mode
+        self.active = True
+        self.next_at = 0.0  # scheduled from the first state
+
+    def clear(self) -> None:
+        self.active = False
+        self.every = self.min = self.max = 0.0
+        self.until = 0.0
+        self.held.clear()
+
+    def holding(self, now: float) -> bool:
+        """Whether the state of this cycle is held back (starts a hiccup when one is due)."""
+        if now < self.until:
+            return True
+        if self.next_at == 0.0:
+            self.next_at = now + self.every * self.rng.uniform(0.5, 1.5)
+        if now >= self.next_at:
+            self.until = now + self.rng.uniform(self.min, self.max)
+            self.next_at = self.until + self.every * self.rng.uniform(0.5, 1.5)
+            self.stats["hiccups"] += 1
+            return True
+        return False
+
+
 class Faults:
-    """Both directions plus the stream pause."""
+    """Both directions plus the stream pause and the state hiccups."""
 
     def __init__(self, seed: int = 0) -> None:
         self.state = LinkFaults(seed)
         self.command = LinkFaults(seed + 1)
+        self.hiccups = Hiccups(seed + 2)
         self.pause_until = 0.0
 
     def link(self, direction: str) -> list[LinkFaults]:
@@ -128,4 +188,7 @@ class Faults:
             out[name] = {"loss": f.loss, "burst_remaining": f.burst, "delay_ms": f.delay * 1e3,
                          "jitter_ms": f.jitter * 1e3, "duplicate": f.duplicate,
                          "reorder": f.reorder, **f.stats}
+        h = self.hiccups
+        out["hiccups"] = {"active": h.active, "every_ms": h.every * 1e3, "min_ms": h.min * 1e3,
+                          "max_ms": h.max * 1e3, "mode": h.mode, **h.stats}
         return out

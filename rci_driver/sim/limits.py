@@ -2,8 +2,10 @@
 
 Each check returns None or a Violation (error bit + a sentence naming joint, value and limit);
 the sentence is only built when something is wrong, so the hot path is a few numpy operations
-on preallocated 7-arrays. Derivatives are finite differences between consecutive *executed*
-commands over the real time between the states they answer: (id - id_prev) * cycle time.
+on preallocated 7-arrays. Derivatives are divided differences between consecutive *executed*
+commands over the time between them: (stamp - stamp_prev) * cycle time, where the stamp is the
+controller cycle the command ran in (command policy "arrival", rci-wire.md 6.7) or the id of the
+state it answers (the earlier "first-per-id" policy). `stamp` defaults to the id.
 """
 
 from __future__ import annotations
@@ -86,14 +88,15 @@ class Derivatives:
             self.x[:] = x0
             self.count = 3  # position, velocity and acceleration known (at rest)
 
-    def push(self, x: np.ndarray, cmd_id: int, delta: np.ndarray | None = None) -> None:
-        """Add a sample; `delta` = x - x_prev when a plain difference is wrong (rotations)."""
+    def push(self, x: np.ndarray, stamp: int, delta: np.ndarray | None = None) -> None:
+        """Add a sample taken at `stamp` (cycles); `delta` = x - x_prev when a plain difference
+        is wrong (rotations)."""
         if self.count == 0:
             self.x[:] = x
             self.count = 1
-            self.last_id = cmd_id
+            self.last_id = stamp
             return
-        dt = self.cycle if self.last_id is None else max(cmd_id - self.last_id, 1) * self.cycle
+        dt = self.cycle if self.last_id is None else max(stamp - self.last_id, 1) * self.cycle
         mean_dt = 0.5 * (dt + self.dt)
         # jerk over the three intervals it spans (the exact third divided difference): samples
         # of a smooth profile keep it within the profile's jerk however unevenly they are spaced
@@ -115,7 +118,7 @@ class Derivatives:
         self.x[:] = x
         self.dt2 = self.dt
         self.dt = dt
-        self.last_id = cmd_id
+        self.last_id = stamp
         self.count += 1
 
 
@@ -209,13 +212,15 @@ class CommandChecks:
                               f"measured {q_meas[i]:.6g} rad (start tolerance "
                               f"{self.start_tolerance:g} rad)")
 
-    def joint_motion(self, q: np.ndarray, cmd_id: int, full: bool = True) -> Violation | None:
-        """Position, then velocity / acceleration / jerk (the last two only when `full`)."""
+    def joint_motion(self, q: np.ndarray, cmd_id: int, full: bool = True,
+                     stamp: int | None = None) -> Violation | None:
+        """Position, then velocity / acceleration / jerk (the last two only when `full`), the
+        derivatives over the `stamp`s (cycles; default the id)."""
         v = self.joint_position(q)
         if v is not None:
             return v
         d = self.joint
-        d.push(q, cmd_id)
+        d.push(q, cmd_id if stamp is None else stamp)
         if d.count >= 2:
             i = _first_over(d.v, self.dq_max)
             if i >= 0:
@@ -239,14 +244,15 @@ class CommandChecks:
 
     # -- torque ----------------------------------------------------------------------------------
 
-    def torque_command(self, tau: np.ndarray, cmd_id: int) -> Violation | None:
+    def torque_command(self, tau: np.ndarray, cmd_id: int,
+                       stamp: int | None = None) -> Violation | None:
         i = _first_over(tau, self.tau_max)
         if i >= 0:
             return Violation(ErrorBit.COMMAND_TORQUE_RANGE,
                              f"commanded joint {i + 1} torque {tau[i]:.6g} Nm exceeds "
                              f"{self.tau_max[i]:.6g} Nm (command for message_id {cmd_id})")
         d = self.torque
-        d.push(tau, cmd_id)
+        d.push(tau, cmd_id if stamp is None else stamp)
         if d.count >= 2:
             i = _first_over(d.v, self.dtau_max)
             if i >= 0:
@@ -267,17 +273,19 @@ class CommandChecks:
                          f"{dr:.6g} rad from the measured pose (start tolerance "
                          f"{self.start_tolerance:g} m / rad)")
 
-    def pose_motion(self, T: np.ndarray, delta6: np.ndarray, cmd_id: int) -> Violation | None:
+    def pose_motion(self, T: np.ndarray, delta6: np.ndarray, cmd_id: int,
+                    stamp: int | None = None) -> Violation | None:
         """Velocity, acceleration, jerk of a valid pose (check pose_problem_fast first);
         delta6 = pose_error(T, previous commanded T): translation and rotation vector."""
         d = self.pose
+        stamp = cmd_id if stamp is None else stamp
         if d.count == 0:
             self._pose_x[:3] = T[:3, 3]
             self._pose_x[3:] = 0.0
-            d.push(self._pose_x, cmd_id)
+            d.push(self._pose_x, stamp)
         else:
             self._pose_x += delta6
-            d.push(self._pose_x, cmd_id, delta6)
+            d.push(self._pose_x, stamp, delta6)
         self._last_T[:] = T
         for level, values, limits, bit in (
             (2, d.v, self.dp_max, ErrorBit.COMMAND_CARTESIAN_VELOCITY),

@@ -17,6 +17,7 @@ from rci_driver.spec import RobotSpec
 DEFAULT_ADDRESS = "127.0.0.2"
 DEFAULT_PORT = 1337
 DEFAULT_CLIENT = ("127.0.0.1", 1337)
+COMMAND_POLICIES = ("arrival", "first-per-id")
 
 # Start-up poses (degrees): bent elbow and wrist, away from every singularity, inside the limits.
 _INITIAL_Q_DEG = {7: (0.0, 30.0, 0.0, 60.0, 0.0, 30.0, 0.0), 6: (0.0, -30.0, 30.0, 0.0, 60.0, 0.0)}
@@ -45,6 +46,9 @@ class SimOptions:
     cycle_time: float = 0.001
     spin_us: float = 0.0  # busy-wait this long before each deadline (0 = sleep only)
     # -- motion start and command acceptance (rci-wire.md sections 6 and 7, inferred) ------------
+    # "arrival": each cycle runs the newest command that arrived since the last cycle, whatever
+    # its id (rci-wire.md 6.7); "first-per-id": the earlier rule, the first command per id runs
+    command_policy: str = "arrival"
     arm_timeout: float = 2.0  # s after StartMove: loss counting starts then if no command came
     start_tolerance: float = 0.02  # first command vs measured (rad per joint; m and rad for poses)
     strict_start: bool = False  # derivative checks assume the motion starts from rest
@@ -61,6 +65,7 @@ class SimOptions:
     drag_damping: tuple[float, float, float] = (50.0, 5.0, 20.0)  # N s/m, Nm s/rad, joint Nm s/rad
     ik_tol: float = 1e-6  # m, rad: one Newton step per cycle for a smooth command
     ik_max_iter: int = 20
+    ik_speed: float = 0.9  # share of dq_max the IK joints may move per cycle (singularities)
     # -- controller life ----------------------------------------------------------------------
     reboot_seconds: float = 3.0  # stream pause of RebootRobot
     reboot_resets_id: bool = False  # message_id restarts at 0 after RebootRobot
@@ -76,6 +81,9 @@ class SimOptions:
             value = getattr(self, name)
             if not 1 <= int(value) <= 65535:
                 raise ValueError(f"{name} = {value} is not a port number (1..65535)")
+        if self.command_policy not in COMMAND_POLICIES:
+            raise ValueError(f"command_policy {self.command_policy!r} is not one of "
+                             f"{', '.join(COMMAND_POLICIES)}")
         if self.loss_threshold < 1:
             raise ValueError(f"loss_threshold = {self.loss_threshold} must be at least 1")
         if not 0 <= self.rt_priority <= 99:

@@ -68,7 +68,7 @@ class SimProcess:
     def __init__(self, model: str = "xMatePro7", address: str | None = None,
                  port: int | None = None, client: tuple[str, int] | None = None,
                  loss_threshold: int = 20, extra_args=(), rt_priority: int | None = None,
-                 startup_timeout: float = 10.0) -> None:
+                 startup_timeout: float = 10.0, command_policy: str | None = None) -> None:
         self.model = model
         self._auto = address is None or port is None
         self._address, self._port = address, port
@@ -76,6 +76,7 @@ class SimProcess:
         self.loss_threshold = loss_threshold
         self.extra_args = tuple(str(a) for a in extra_args)
         self.rt_priority = rt_priority
+        self.command_policy = command_policy  # None: the simulator's default (arrival)
         self.startup_timeout = startup_timeout
         self.address = self.port = self.control_port = None
         self.client_address = self.client_port = None
@@ -126,6 +127,8 @@ class SimProcess:
                 "--loss-threshold", str(self.loss_threshold), "--parent-pid", str(os.getpid())]
         if self.rt_priority is not None:
             args += ["--rt-priority", str(self.rt_priority)]
+        if self.command_policy is not None:
+            args += ["--command-policy", self.command_policy]
         args += list(self.extra_args)
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(

@@ -56,6 +56,10 @@ _COUNTERS = (
     "duplicate_commands", "future_commands", "idle_commands", "malformed_udp",
     "malformed_tcp", "rejected_sources", "missed_cycles", "longest_miss_run", "tcp_connections",
     "tcp_requests", "reflexes", "overruns", "send_errors",
+    # command policy "arrival" (rci-wire.md 6.7): answers to old states skipped at a motion's
+    # start, executed commands repeating the previous one's id, commands passed over for a newer
+    # arrival in the same cycle
+    "stale_at_start", "resends_executed", "superseded",
 )
 _DI_COUNT = len(wire.DigitalInput)
 _DO_COUNT = len(wire.DigitalOutput)
@@ -107,6 +111,8 @@ class SimRobot:
         self.rebooting = False
         self.cycle = 0
         self.message_id = 0  # id of the state being prepared / just sent
+        self._stamp = 0  # time of the command being executed, in cycles (see _execute)
+        self.hold_id = False  # set by the server while a state hiccup keeps the state back
         self.last_sent_id = -1
         self.last_executed_id = -1
         # candidate command of this cycle (double buffer: decode into _incoming, swap when better)
@@ -114,6 +120,12 @@ class SimRobot:
         self._candidate = wire.new_command()
         self._cand_id = -1
         self._has_candidate = False
+        # arrival policy: a command that arrived after this cycle's deadline (the loop woke late)
+        # belongs to the next cycle; it waits here
+        self._arrival = options.command_policy == "arrival"
+        self._carry = wire.new_command()
+        self._carry_id = -1
+        self._has_carry = False
         # motion bookkeeping
         self._motion_start_cycle = 0
         self._armed = False
@@ -125,6 +137,9 @@ class SimRobot:
         self._ring_sum = 0
         self._success_rate = 1.0
         self._ik_seed = q0.copy()
+        # the IK joints move at most this far per cycle (a singularity: the pose lags, then
+        # catches up; docs/sim.md)
+        self._ik_step = options.ik_speed * np.asarray(spec.dq_max) * options.cycle_time
         # what the state reports as commanded
         self.q_c = q0.copy()
         self.dq_c = np.zeros(n)
@@ -192,9 +207,9 @@ class SimRobot:
         answer it from now on."""
         self.last_sent_id = self.message_id
 
-    def offer_command(self, data) -> None:
-        """A datagram arrived: keep it if it is the best command for this cycle (rci-wire.md 6.7:
-        only an answer to the newest state, or the one before it, runs; each id runs once)."""
+    def offer_command(self, data, late: bool = False) -> None:
+        """A datagram arrived: keep it if it is the best command for its cycle. `late`: it
+        arrived after this cycle's deadline (the loop woke late), so it belongs to the next."""
         c = self.counters
         c["commands_received"] += 1
         try:
@@ -206,6 +221,50 @@ class SimRobot:
             c["idle_commands"] += 1
             return
         cid = int(self._incoming["message_id"])
+        if self._arrival:
+            self._offer_arrival(cid, late)
+        else:
+            self._offer_first_per_id(cid)
+
+    def _offer_arrival(self, cid: int, late: bool) -> None:
+        """rci-wire.md 6.7: the newest arrival runs, whatever its id; at a motion's start only
+        answers to the newest state (or the one before it, for a client that answered just
+        after the next state went out) count, until one has run."""
+        c = self.counters
+        newest = self.last_sent_id
+        if cid > newest:
+            c["future_commands"] += 1
+            return
+        if self.checks.executed == 0:
+            if cid < newest - 1:
+                c["stale_at_start"] += 1
+                return
+        elif cid < self.last_executed_id:
+            c["stale_commands"] += 1  # older than one already run: reordered on the way
+            return
+        if late:
+            if self._has_carry:
+                if cid < self._carry_id:
+                    c["stale_commands"] += 1
+                    return
+                c["superseded"] += 1
+            self._incoming, self._carry = self._carry, self._incoming
+            self._carry_id = cid
+            self._has_carry = True
+            return
+        if self._has_candidate:
+            if cid < self._cand_id:
+                c["stale_commands"] += 1
+                return
+            c["superseded"] += 1
+        self._incoming, self._candidate = self._candidate, self._incoming
+        self._cand_id = cid
+        self._has_candidate = True
+
+    def _offer_first_per_id(self, cid: int) -> None:
+        """The earlier rule (--command-policy first-per-id): only an answer to the newest state,
+        or the one before it, runs; each id runs once."""
+        c = self.counters
         newest = self.last_sent_id
         if cid > newest:
             c["future_commands"] += 1
@@ -225,6 +284,20 @@ class SimRobot:
         self._cand_id = cid
         self._has_candidate = True
 
+    def skip_cycles(self, n: int) -> None:
+        """The loop fell behind and skipped n deadlines: they elapsed for the derivatives."""
+        self.cycle += n
+
+    def _take_carry(self) -> None:
+        """The command that arrived after the last deadline is this cycle's first candidate."""
+        if self._has_carry:
+            self._candidate, self._carry = self._carry, self._candidate
+            self._cand_id = self._carry_id
+            self._has_candidate = True
+            self._has_carry = False
+        else:
+            self._has_candidate = False
+
     def tick(self) -> None:
         """One cycle after the drain: run the chosen command, safety, physics, next state."""
         self.cycle += 1
@@ -234,7 +307,10 @@ class SimRobot:
                 self._execute(self._candidate, self._cand_id)
             if self.moving:
                 self._account(answered)
-        self._has_candidate = False
+        if self._arrival and self.moving:
+            self._take_carry()
+        else:
+            self._has_candidate = self._has_carry = False
         ph = self.physics
         if self.moving or self.dragging:
             # The manual bounds TCP velocity for Cartesian-space motion only (section 4): joint
@@ -259,7 +335,8 @@ class SimRobot:
         elif self.ctrl in (C.TORQUE, C.CARTESIAN_IMPEDANCE):
             self.q_c[:] = ph.q  # these modes command no joints: report the measured ones
         ph.step()
-        self.message_id += 1
+        if not self.hold_id:
+            self.message_id += 1
         self._fill_state()
 
     def _account(self, answered: bool) -> None:
@@ -293,9 +370,15 @@ class SimRobot:
                                   f"(threshold {self.options.loss_threshold})"))
 
     def _execute(self, rec: np.ndarray, cid: int) -> None:
+        first = self.checks.executed == 0
+        if self._arrival:
+            if cid == self.last_executed_id and not first:
+                self.counters["resends_executed"] += 1
+            self._stamp = self.cycle  # the cycle it runs in (rci-wire.md 6.7)
+        else:
+            self._stamp = cid  # the state it answers (the earlier rule)
         self.last_executed_id = cid
         self.counters["commands_executed"] += 1
-        first = self.checks.executed == 0
         self.checks.executed += 1
         if self.ctrl in (C.JOINT_POSITION, C.JOINT_IMPEDANCE):
             v = self._joint_command(rec, cid, first)
@@ -313,7 +396,7 @@ class SimRobot:
             v = chk.joint_start(q, ph.q, ErrorBit.COMMAND_JOINT_POSITION)
             if v is not None:
                 return v
-        v = chk.joint_motion(q, cid)
+        v = chk.joint_motion(q, cid, stamp=self._stamp)
         if v is not None:
             return v
         self.q_c[:] = q
@@ -344,7 +427,7 @@ class SimRobot:
             if v is not None:
                 return v
         self._pose_delta[:] = model.pose_error(T, chk.last_pose)
-        v = chk.pose_motion(T, self._pose_delta, cid)
+        v = chk.pose_motion(T, self._pose_delta, cid, self._stamp)
         if v is None:
             v = chk.box_position(T[:3, 3], ErrorBit.COMMAND_CARTESIAN_POSITION, "commanded")
         psi = None
@@ -364,7 +447,8 @@ class SimRobot:
             return None
         opts = self.options
         try:
-            q = model.ik_track(T, self._ik_seed, psi, tol=opts.ik_tol, max_iter=opts.ik_max_iter)
+            q = model.ik_track(T, self._ik_seed, psi, tol=opts.ik_tol, max_iter=opts.ik_max_iter,
+                               max_step=self._ik_step)
         except (IKError, ValueError) as e:
             bit = ErrorBit.INVALID_FRAME
             if psi is not None:
@@ -375,7 +459,7 @@ class SimRobot:
                     pass
             return Violation(bit, f"commanded TCP pose (message_id {cid}) has no joint solution: "
                                   f"{e}")
-        v = chk.joint_motion(q, cid, full=False)
+        v = chk.joint_motion(q, cid, full=False, stamp=self._stamp)
         if v is not None:
             return v
         self._ik_seed[:] = q
@@ -395,7 +479,7 @@ class SimRobot:
 
     def _torque_command(self, rec, cid: int) -> Violation | None:
         tau = self.packing.unpack(rec["tau_c"])
-        v = self.checks.torque_command(tau, cid)
+        v = self.checks.torque_command(tau, cid, self._stamp)
         if v is not None:
             return v
         self.tau_c[:] = tau
@@ -430,7 +514,7 @@ class SimRobot:
         self.dragging = False
         self.ctrl = None
         self.motion = None
-        self._has_candidate = False
+        self._has_candidate = self._has_carry = False
         self.tau_c[:] = 0.0
         self.psi_cmd = None
 

@@ -22,6 +22,7 @@ import os
 import select
 import signal
 import socket
+import struct
 import sys
 import time
 
@@ -39,6 +40,9 @@ _GC_EVERY = 1000  # cycles between young-generation collections (done only with 
 _GC_SLACK = 0.0004  # s of the cycle that must remain to collect
 _MAX_CONTROL_LINE = 1 << 20
 _PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) still lives
+_SO_TIMESTAMPNS = 35  # Linux; Python's socket module does not name it
+_TIMESPEC = struct.Struct("qq")
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 _POLL_IN = select.POLLIN | select.POLLPRI | select.POLLERR | select.POLLHUP
 
 
@@ -118,6 +122,7 @@ class SimServer:
         self._state_bytes = self.robot.state.reshape(1).view(np.uint8)
         self._last_send = 0.0
         self._client = options.client
+        self._stamped = options.command_policy == "arrival" and sys.platform == "linux"
         self.requests: dict[str, int] = {}  # TCP requests served, by command name (for tests)
         self.raw_sent = 0  # datagrams sent by send_raw()
 
@@ -129,6 +134,8 @@ class SimServer:
             self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._udp.bind((o.address, o.udp_port))
             self._udp.setblocking(False)
+            if self._stamped:
+                self._udp.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             self._poll.register(self._udp.fileno(), _POLL_IN)  # polled, drained before TCP
             self._open_listener()
             self._control_listener = self._listen(o.control_port, 8, self._accept_control)
@@ -316,11 +323,24 @@ class SimServer:
 
     # -- UDP -------------------------------------------------------------------------------------
 
-    def _send_state(self, now: float) -> None:
+    def _send_state(self, now: float) -> bool:
+        """Send this cycle's state; False when a hiccup of mode "delay" keeps it (and its id)
+        back, so that no command may answer it yet."""
         robot = self.robot
         if self.reboot_until or now < self.faults.pause_until:
             robot.counters["states_paused"] += 1
-            return
+            return True
+        hic = self.faults.hiccups
+        if hic.active or hic.held:
+            if hic.active and hic.holding(now):
+                hic.stats["states_held"] += 1
+                if hic.mode == "delay":
+                    return False
+                hic.held.append(bytes(self._state_bytes))
+                return True
+            for d in hic.held:
+                self._sendto(d)
+            hic.held.clear()
         link = self.faults.state
         if link.active:
             for d in link.submit(self._state_bytes, now):
@@ -330,6 +350,7 @@ class SimServer:
         if self._last_send:
             self.timing["send_interval"].add(now - self._last_send)
         self._last_send = now
+        return True
 
     def send_raw(self, data: bytes) -> None:
         """Send `data` to the client from the RCI UDP socket, as if it were a state (tests of the
@@ -347,14 +368,30 @@ class SimServer:
         except OSError:
             self.robot.counters["send_errors"] += 1
 
-    def _drain_udp(self, now: float) -> None:
+    def _drain_udp(self, now: float, deadline: float) -> None:
+        """Offer every queued command to the robot. With the kernel's arrival times (arrival
+        policy), one that came after this cycle's deadline, while the loop woke late, is marked
+        late: it belongs to the next cycle, as it would on a controller that is never late."""
         robot, udp, rx, buf = self.robot, self._udp, self._rx, self._rxbuf
         link = self.faults.command
         host = self._client[0]
         any_source = self.options.any_source
+        stamped = self._stamped
+        if stamped:
+            bufs = [buf]
+            # the deadline on the kernel's clock (CLOCK_REALTIME); a few us of error only
+            cut_ns = int((deadline + time.time() - time.monotonic()) * 1e9)
+        late = False
         while True:
             try:
-                n, addr = udp.recvfrom_into(buf)
+                if stamped:
+                    n, anc, _, addr = udp.recvmsg_into(bufs, _ANC_SIZE)
+                    for level, kind, data in anc:
+                        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                            sec, nsec = _TIMESPEC.unpack_from(data)
+                            late = sec * 1_000_000_000 + nsec > cut_ns
+                else:
+                    n, addr = udp.recvfrom_into(buf)
             except BlockingIOError:
                 break
             except OSError:  # e.g. a queued ICMP error; never loop on it at real-time priority
@@ -367,7 +404,7 @@ class SimServer:
                 for d in link.submit(rx[:n], now):
                     robot.offer_command(d)
             else:
-                robot.offer_command(rx[:n])
+                robot.offer_command(rx[:n], late)
         if link.active:
             for d in link.due(now):
                 robot.offer_command(d)
@@ -427,9 +464,11 @@ class SimServer:
                 # previous one (a fast client would otherwise miss every other cycle).
                 events = poll.poll(0)
                 if command_faults.active or any(fd == udp_fd for fd, _ in events):
-                    self._drain_udp(wake)
-                self._send_state(wake)
-                robot.mark_sent()
+                    self._drain_udp(wake, deadline)
+                sent = self._send_state(wake)
+                robot.hold_id = not sent
+                if sent:
+                    robot.mark_sent()
                 for fd, ev in events:
                     h = handlers.get(fd)
                     if h is not None:
@@ -443,7 +482,9 @@ class SimServer:
                 deadline += period
                 if end > deadline + period:  # more than a cycle behind: skip, don't burst
                     robot.counters["overruns"] += 1
-                    deadline += math.ceil((end - deadline) / period) * period
+                    skipped = math.ceil((end - deadline) / period)
+                    deadline += skipped * period
+                    robot.skip_cycles(skipped)
                 if robot.cycle % _PARENT_EVERY == 0 and o.parent_pid is not None:
                     if os.getppid() != o.parent_pid:
                         print("rci_driver.sim: parent process gone; exiting", file=sys.stderr)
