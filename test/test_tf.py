@@ -160,7 +160,7 @@ def test_tf_composes_to_the_measured_tcp_pose(rig):
 
 def test_description_follows_set_tcp_and_is_read_only(rig):
     early = rig.record(String, "robot_description", LATCHED)
-    assert early.wait(timeout=10.0).data == urdf(SPEC, PREFIX)
+    early.wait(lambda m: m.data == urdf(SPEC, PREFIX), timeout=10.0)  # no tool (yet)
     xyz, quat = (0.0, 0.0, 0.15), (0.0, 0.0, math.sin(0.3), math.cos(0.3))
     T = xyz_quat_to_pose(xyz, quat)
     want = urdf(SPEC, PREFIX, T)
@@ -178,3 +178,47 @@ def test_description_follows_set_tcp_and_is_read_only(rig):
     finally:
         rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
     early.wait(lambda m: m.data == urdf(SPEC, PREFIX), timeout=10.0)
+
+
+def test_tf_and_description_in_the_session_bag(tmp_path):
+    """Recording on: /tf goes out as the pre-serialized bytes through the recording publisher;
+    what a subscriber got over DDS, the bag holds too (read back by rosbags from its embedded
+    schemas), and /tf_static and robot_description are there."""
+    from rosbags.highlevel import AnyReader
+
+    rig = NodeUnderTest("xMatePro7", plugins=False, recording=tmp_path, namespace="/bagged",
+                        params={"realtime.priority": 0, "joint_prefix": "r_",
+                                "joint_states_rate": 100.0})
+    rig.start()
+    try:
+        tf = rig.record(TFMessage, "/tf", TF_QOS)  # /tf is global: other arms' too
+
+        def ours(m) -> bool:
+            return m.transforms[0].header.frame_id == "r_base_link"
+        got = [tf.wait(ours, timeout=10.0)]
+        first = stamp_of(got[0].transforms[0])
+        got.append(tf.wait(lambda m: ours(m) and stamp_of(m.transforms[0]) > first,
+                           timeout=10.0))
+    finally:
+        rc = rig.stop()
+    assert rc == 0, rig.output()
+    (bag,) = list(tmp_path.iterdir())
+    with AnyReader([bag]) as r:
+        topics = {c.topic: c.msgtype for c in r.connections}
+        assert topics["/tf"] == topics["/tf_static"] == "tf2_msgs/msg/TFMessage"
+        assert topics["/bagged/robot_description"] == "std_msgs/msg/String"
+        recorded = {}
+        for conn, _t, raw in r.messages(connections=[c for c in r.connections
+                                                     if c.topic in ("/tf", "/tf_static")]):
+            m = r.deserialize(raw, conn.msgtype)
+            key = (conn.topic, m.transforms[0].header.stamp.sec,
+                   m.transforms[0].header.stamp.nanosec)
+            recorded[key] = [(t.header.frame_id, t.child_frame_id,
+                              t.transform.rotation.x, t.transform.rotation.w) for t in m.transforms]
+    assert sum(1 for k in recorded if k[0] == "/tf_static") == 1
+    for m in got:
+        key = ("/tf", *stamp_of(m.transforms[0]))
+        assert recorded[key] == [(t.header.frame_id, t.child_frame_id, t.transform.rotation.x,
+                                  t.transform.rotation.w) for t in m.transforms]
+    assert recorded[key][0][:2] == ("r_base_link", "r_link1")
+    assert recorded[key][-1][:2] == ("r_flange", "r_tcp")

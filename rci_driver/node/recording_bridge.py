@@ -82,7 +82,8 @@ class RecordedPublisher:
                                              qos_yaml([profile_of(pub.qos_profile)]))
 
     def publish(self, msg) -> None:
-        data = serialize(msg)
+        """msg: a message, or its CDR bytes (as rclpy's publish takes them)."""
+        data = msg if isinstance(msg, bytes) else serialize(msg)
         self.pub.publish(data)  # rclpy publishes bytes as the serialized message
         self.recorder.write(self.topic_name, data)
 

@@ -8,11 +8,16 @@ p tcp` (the current tool: SetCoor can change it while the node runs, so it is no
 one message: `p link<n> -> p flange`.
 
 Called from the state publisher's thread (not the 1 kHz loop, which runs in the real-time child
-process). One message is built once and refilled: only stamps and rotations change per call, the
-rotations as quaternion products in numpy (placement quaternion times (0, 0, sin q/2, cos q/2)).
+process). The /tf message is serialized once; per state only its stamps and rotations change, so
+they are written into those bytes in place (struct.pack_into at offsets found once from sentinel
+values) and the bytes are published: rclpy's serialization of the 8 nested transforms alone cost
+~50 us, this whole call ~10 us (bench/bench_tf.py). The rotations are quaternion products in
+numpy: placement quaternion times (0, 0, sin q/2, cos q/2).
 """
 
 from __future__ import annotations
+
+import struct
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped
@@ -21,6 +26,7 @@ from tf2_msgs.msg import TFMessage
 
 from rci_driver.description import frame_names
 from rci_driver.model import dh_placement
+from rci_driver.recording import serialize
 
 from . import convert
 
@@ -43,6 +49,16 @@ def _set(t: TransformStamped, xyz, xyzw) -> None:
     r.x, r.y, r.z, r.w = (float(v) for v in xyzw)
 
 
+_STAMP, _ROT, _POSE = struct.Struct("<iI"), struct.Struct("<4d"), struct.Struct("<7d")
+
+
+def _offset(data: bytes, packed: bytes) -> int:
+    at = data.find(packed)
+    if at < 0 or data.find(packed, at + 1) >= 0:
+        raise RuntimeError("TF message layout: a sentinel value is not unique")  # cannot happen
+    return at
+
+
 class TfPublisher:
     def __init__(self, node, spec, prefix: str, model, create_publisher=None) -> None:
         """model: the RobotModel whose flange_T_tcp is the controller's tool (robot.model)."""
@@ -61,12 +77,24 @@ class TfPublisher:
         create = create_publisher or node.create_publisher
         self.pub = create(TFMessage, "/tf", TF_QOS)
         self.pub_static = create(TFMessage, "/tf_static", TF_STATIC_QOS)
-        self.msg = TFMessage()
-        self._joints = [_transform(frames[i], frames[i + 1], placements[i][:3, 3])
+        # The /tf message with sentinels in every field that changes, serialized; the offsets
+        # of those fields in the bytes.
+        joints = [_transform(frames[i], frames[i + 1], placements[i][:3, 3],
+                             [1e3 + 4 * i + j + 0.125 for j in range(4)]) for i in range(n)]
+        tcp = _transform(frames[n + 1], frames[n + 2], [2e3 + j + 0.125 for j in range(3)],
+                         [3e3 + j + 0.125 for j in range(4)])
+        sentinel_sec = 0x5A5A0000
+        for k, tr in enumerate([*joints, tcp]):
+            tr.header.stamp.sec, tr.header.stamp.nanosec = sentinel_sec + k, 0x3C3C0000 + k
+        data = serialize(TFMessage(transforms=[*joints, tcp]))
+        self._buf = bytearray(data)
+        self._at_stamp = [_offset(data, _STAMP.pack(sentinel_sec + k, 0x3C3C0000 + k))
+                          for k in range(n + 1)]
+        self._at_rot = [_offset(data, _ROT.pack(*[1e3 + 4 * i + j + 0.125 for j in range(4)]))
                         for i in range(n)]
-        self._tcp = _transform(frames[n + 1], frames[n + 2])
+        self._at_tcp = _offset(data, _POSE.pack(*[2e3 + j + 0.125 for j in range(3)],
+                                                *[3e3 + j + 0.125 for j in range(4)]))
         self._tool = None
-        self.msg.transforms = [*self._joints, self._tcp]
         self.published = 0
         static = _transform(frames[n], frames[n + 1], dh[-1].translation,
                             convert.quaternion(dh[-1].homogeneous))
@@ -75,10 +103,11 @@ class TfPublisher:
 
     def publish(self, state, stamp) -> None:
         """The transforms of one state (wire.RobotState: state.q measured), stamped `stamp`."""
+        buf = self._buf
         tool = self.model.flange_T_tcp
         if tool is not self._tool:  # set_tcp replaces the array
             self._tool = tool
-            _set(self._tcp, tool[:3, 3], convert.quaternion(tool))
+            _POSE.pack_into(buf, self._at_tcp, *tool[:3, 3].tolist(), *convert.quaternion(tool))
         np.multiply(state.q, 0.5, out=self._half)
         np.sin(self._half, out=self._s)
         np.cos(self._half, out=self._c)
@@ -88,10 +117,10 @@ class TfPublisher:
         r[:, 1] = a[:, 1] * c - a[:, 0] * s
         r[:, 2] = a[:, 2] * c + a[:, 3] * s
         r[:, 3] = a[:, 3] * c - a[:, 2] * s
-        for t, (x, y, z, w) in zip(self._joints, r.tolist(), strict=True):
-            t.header.stamp = stamp
-            rot = t.transform.rotation
-            rot.x, rot.y, rot.z, rot.w = x, y, z, w
-        self._tcp.header.stamp = stamp
-        self.pub.publish(self.msg)
+        for at, rot in zip(self._at_rot, r.tolist(), strict=True):
+            _ROT.pack_into(buf, at, *rot)
+        sec, nsec = stamp.sec, stamp.nanosec
+        for at in self._at_stamp:
+            _STAMP.pack_into(buf, at, sec, nsec)
+        self.pub.publish(bytes(buf))
         self.published += 1
