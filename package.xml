@@ -19,11 +19,13 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>action_msgs</exec_depend>
   <exec_depend>rci_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <!-- Python libraries (pip: see requirements.txt) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>urdfdom_py</test_depend>  <!-- urdf_parser_py -->
 
   <export>
     <build_type>ament_python</build_type>
