@@ -222,3 +222,29 @@ def test_tf_and_description_in_the_session_bag(tmp_path):
                                   t.transform.rotation.w) for t in m.transforms]
     assert recorded[key][0][:2] == ("r_base_link", "r_link1")
     assert recorded[key][-1][:2] == ("r_flange", "r_tcp")
+
+
+def test_description_follows_set_load(rig):
+    """The payload enters the last link's inertial (as the model adds it): mass and centre."""
+    desc = rig.record(String, "robot_description", LATCHED)
+    last = f"{PREFIX}link{SPEC.n}"
+    base_mass = SPEC.links[-1].mass
+
+    def mass_of(m) -> float:
+        return URDF.from_xml_string(m.data.encode()).link_map[last].inertial.mass
+
+    desc.wait(lambda m: mass_of(m) == base_mass, timeout=10.0)
+    try:
+        r = rig.call(S.SetLoad, "set_load", mass=1.5, center=[0.0, 0.0, 0.05],
+                     inertia=[0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.01])
+        assert r.success, r.message
+        m = desc.wait(lambda m: abs(mass_of(m) - base_mass - 1.5) < 1e-12, timeout=10.0)
+        com = URDF.from_xml_string(m.data.encode()).link_map[last].inertial.origin.xyz
+        flange_z = SPEC.dh_d[-1] + 0.05  # the load's centre in the link frame
+        want = (base_mass * SPEC.links[-1].com[2] + 1.5 * flange_z) / (base_mass + 1.5)
+        assert abs(com[2] - want) < 1e-12
+        assert parameter(rig, "robot_description") == m.data
+    finally:
+        rig.call(S.SetLoad, "set_load", mass=0.0, center=[0.0, 0.0, 0.0],
+                 inertia=[0.0, 0.0, 0.0])
+    desc.wait(lambda m: mass_of(m) == base_mass, timeout=10.0)
