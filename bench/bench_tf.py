@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
+import subprocess
 import sys
 import time
 
@@ -24,16 +26,32 @@ from helpers import ros_env  # noqa: E402
 os.environ.update(ros_env())
 
 import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from tf2_msgs.msg import TFMessage  # noqa: E402
 
 from rci_driver import wire  # noqa: E402
 from rci_driver.description import urdf  # noqa: E402
 from rci_driver.model import RobotModel  # noqa: E402
 from rci_driver.node import convert  # noqa: E402
-from rci_driver.node.tf_publisher import TF_QOS, TfPublisher  # noqa: E402
+from rci_driver.node.tf_publisher import TfPublisher  # noqa: E402
 from rci_driver.spec import load_spec  # noqa: E402
+
+SUBSCRIBER = """
+import rclpy, signal
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from tf2_msgs.msg import TFMessage
+n = [0, 0]
+rclpy.init()
+node = rclpy.create_node("bench_tf_sub")
+node.create_subscription(TFMessage, "/tf", lambda m: n.__setitem__(0, n[0] + 1),
+                         QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+node.create_subscription(JointState, "joint_states", lambda m: n.__setitem__(1, n[1] + 1), 10)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+print(n[0], n[1])
+"""
 
 
 def main() -> None:
@@ -43,17 +61,9 @@ def main() -> None:
     a = ap.parse_args()
     spec = load_spec(a.model)
     model = RobotModel(spec)
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER], stdout=subprocess.PIPE, text=True)
     rclpy.init()
     node = rclpy.create_node("bench_tf")
-    sub_node = rclpy.create_node("bench_tf_sub")
-    got = [0]
-    sub_node.create_subscription(TFMessage, "/tf", lambda m: got.__setitem__(0, got[0] + 1),
-                                 TF_QOS)
-    ex = SingleThreadedExecutor()
-    ex.add_node(sub_node)
-    import threading
-
-    threading.Thread(target=ex.spin, daemon=True).start()
     tf = TfPublisher(node, spec, "left_", model)
     js_pub = node.create_publisher(JointState, "joint_states", 10)
     js = JointState()
@@ -64,7 +74,8 @@ def main() -> None:
     t_tf = np.empty(a.calls, dtype=np.int64)
     t_js = np.empty(a.calls, dtype=np.int64)
     deadline = time.monotonic() + 10.0
-    while tf.pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    while (tf.pub.get_subscription_count() == 0 or js_pub.get_subscription_count() == 0) \
+            and time.monotonic() < deadline:
         time.sleep(0.05)
     for k in range(a.calls):
         packing.pack(rec["q"], rng.uniform(spec.q_min, spec.q_max))
@@ -85,18 +96,17 @@ def main() -> None:
         t0 = time.perf_counter_ns()
         urdf(spec, "left_", model.flange_T_tcp, model.load)
         t_urdf.append(time.perf_counter_ns() - t0)
-    deadline = time.monotonic() + 5.0
-    while got[0] < a.calls and time.monotonic() < deadline:
-        time.sleep(0.05)
+    time.sleep(1.0)  # let the subscriber drain (no assertion here: a benchmark)
+    sub.send_signal(signal.SIGINT)
+    got = sub.communicate(timeout=30)[0].split()
     load = os.getloadavg()
     print(f"{a.model}: {a.calls} states, load average {load[0]:.2f} {load[1]:.2f} (2 cores)")
     print(f"  JointState fill+publish : {percentiles_us(t_js)}")
     print(f"  TF publish ({spec.n + 1} transforms): {percentiles_us(t_tf)}")
     print(f"  URDF generation         : {percentiles_us(np.array(t_urdf))}")
-    print(f"  /tf received by the subscriber: {got[0]} of {a.calls}")
-    ex.shutdown(1.0)
+    print(f"  received by the subscriber process: /tf {got[0]}, joint_states {got[1]} of "
+          f"{a.calls}")
     node.destroy_node()
-    sub_node.destroy_node()
     rclpy.try_shutdown()
 
 
