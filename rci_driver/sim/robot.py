@@ -228,15 +228,16 @@ class SimRobot:
 
     def _offer_arrival(self, cid: int, late: bool) -> None:
         """rci-wire.md 6.7: the newest arrival runs, whatever its id; at a motion's start only
-        answers to the newest state (or the one before it, for a client that answered just
-        after the next state went out) count, until one has run."""
+        an answer to the newest state sent counts, until one has run (the vendor client's
+        burst of answers to queued states ends with it: an answer to the state before could
+        start the motion with the rest of the burst, several samples, still to come)."""
         c = self.counters
         newest = self.last_sent_id
         if cid > newest:
             c["future_commands"] += 1
             return
         if self.checks.executed == 0:
-            if cid < newest - 1:
+            if cid < newest:
                 c["stale_at_start"] += 1
                 return
         elif cid < self.last_executed_id:
@@ -283,10 +284,6 @@ class SimRobot:
         self._incoming, self._candidate = self._candidate, self._incoming
         self._cand_id = cid
         self._has_candidate = True
-
-    def skip_cycles(self, n: int) -> None:
-        """The loop fell behind and skipped n deadlines: they elapsed for the derivatives."""
-        self.cycle += n
 
     def _take_carry(self) -> None:
         """The command that arrived after the last deadline is this cycle's first candidate."""

@@ -482,9 +482,7 @@ class SimServer:
                 deadline += period
                 if end > deadline + period:  # more than a cycle behind: skip, don't burst
                     robot.counters["overruns"] += 1
-                    skipped = math.ceil((end - deadline) / period)
-                    deadline += skipped * period
-                    robot.skip_cycles(skipped)
+                    deadline += math.ceil((end - deadline) / period) * period
                 if robot.cycle % _PARENT_EVERY == 0 and o.parent_pid is not None:
                     if os.getppid() != o.parent_pid:
                         print("rci_driver.sim: parent process gone; exiting", file=sys.stderr)
