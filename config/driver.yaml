@@ -27,7 +27,8 @@ rci_driver:
     motor_power_at_start: false      # switch the drives on after connecting
 
     # ---- names -----------------------------------------------------------------------------
-    joint_prefix: ""                 # joint names are <joint_prefix>joint1 .. joint<n>
+    joint_prefix: ""                 # joint names are <joint_prefix>joint1 .. joint<n>; also the
+                                     # prefix of every URDF link and TF frame (<p>base_link ..)
     base_frame: "base_link"          # frame_id of joint-independent data in the robot's base
     tcp_frame: "tcp"                 # child frame of the TCP (tcp_pose is in base_frame)
     fc_frame: "fc_frame"             # frame_id of wrench_fc (the force-control / stiffness frame)
