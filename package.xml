@@ -20,6 +20,8 @@
   <exec_depend>action_msgs</exec_depend>
   <exec_depend>rci_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>control_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>  <!-- launch/rci_driver.launch.py only -->
   <!-- Python libraries (pip: see requirements.txt) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

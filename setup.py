@@ -27,6 +27,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/launch", ["launch/rci_driver.launch.py"]),
         *config_data_files(),
     ],
     python_requires=">=3.10",
@@ -39,6 +40,7 @@ setup(
         "console_scripts": [
             "sim = rci_driver.sim.__main__:main",
             "driver = rci_driver.node.__main__:main",
+            "bringup = rci_driver.bringup:main",
             "replay = rci_driver.recording.replay:main",
             "report = rci_driver.recording.report:main",
         ],
@@ -51,6 +53,7 @@ setup(
             "cartesian_impedance = rci_driver.controllers.cartesian_impedance:CartesianImpedance",
             "joint_torque = rci_driver.controllers.joint_torque:JointTorque",
             "hand_guiding = rci_driver.controllers.hand_guiding:HandGuiding",
+            "joint_trajectory = rci_driver.controllers.joint_trajectory:JointTrajectory",
             "move_joints = rci_driver.controllers.move:MoveJoints",
             "move_cartesian = rci_driver.controllers.move:MoveCartesian",
         ],

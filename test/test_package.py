@@ -26,10 +26,11 @@ EXECUTABLES = {
     "driver": "rci_driver.node.__main__",
     "replay": "rci_driver.recording.replay",
     "report": "rci_driver.recording.report",
+    "bringup": "rci_driver.bringup",
 }
 EXEC_DEPENDS = {
     "rclpy", "std_msgs", "sensor_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs",
-    "trajectory_msgs", "action_msgs", "rci_msgs",
+    "trajectory_msgs", "action_msgs", "rci_msgs", "control_msgs",
 }
 
 

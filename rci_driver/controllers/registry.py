@@ -22,6 +22,7 @@ BUILTIN = {
     "cartesian_impedance": "rci_driver.controllers.cartesian_impedance:CartesianImpedance",
     "joint_torque": "rci_driver.controllers.joint_torque:JointTorque",
     "hand_guiding": "rci_driver.controllers.hand_guiding:HandGuiding",
+    "joint_trajectory": "rci_driver.controllers.joint_trajectory:JointTrajectory",
     "move_joints": "rci_driver.controllers.move:MoveJoints",
     "move_cartesian": "rci_driver.controllers.move:MoveCartesian",
 }

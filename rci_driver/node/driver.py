@@ -36,6 +36,7 @@ from .recording_bridge import SessionBag, SessionLog
 from .services import Services
 from .status import StatusReader
 from .tf_publisher import TfPublisher
+from .trajectory import TrajectoryServer
 
 LOG_CAPACITY = 16384  # cycles of the loop's log ring (16 s at 1 kHz)
 RECONNECT_FIRST, RECONNECT_MAX = 0.25, 4.0  # s between TCP connection attempts, doubling
@@ -183,6 +184,7 @@ class Driver:
         self.commands = CommandRouter(self)
         self.services = Services(self, executor)
         self.actions = Actions(self, executor)
+        self.trajectory = TrajectoryServer(self, executor)  # FollowJointTrajectory
         self._io_thread = threading.Thread(target=self._io_loop, name="rci-io", daemon=True)
         if self.robot.tcp.connected:
             self._poll_status()
