@@ -3,8 +3,14 @@
 Semantics follow the vendor client (rci-wire.md section 6) where they are safe, and are stricter
 where they are not:
 * every command carries the message_id of the state it answers;
-* no state within the timeout: the last command is sent again with the same id (the vendor calls
-  its callback again instead; re-sending the same bytes cannot produce a double step);
+* no state within the timeout: nothing is sent (counted as `resends`, the vendor client's name
+  for it). The vendor client sends its next sample with the same id instead, and re-sending the
+  last command would be worse: a controller timing commands by arrival (rci-wire.md 6.7) runs
+  that as a cycle without motion, then a double step. With nothing sent, both rules the
+  controller may have (arrival, or first command per id) see the answer to the next state as
+  the right number of samples on: the shaper steps by the message_id difference, which is the
+  time that passed when the state was late or lost on the way (tests: test_control.py under
+  both simulator policies with state stalls);
 * any error bit: the loop stops and raises ControlError with the bits by name and the last 50
   states and commands;
 * every output is shaped (NaN refused, soft limits, velocity/acceleration/jerk, low-pass) so it
@@ -103,7 +109,7 @@ class LoopPolicy(Enum):
 @dataclass
 class LoopConfig:
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
-    state_timeout: float = 0.001  # s without a state before the last command is re-sent
+    state_timeout: float = 0.001  # s without a state: counted (nothing is sent); receive again
     lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
     late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
     late_limit: int = 20  # consecutive late cycles that make the controller faulty
@@ -323,8 +329,7 @@ class RealtimeLoop:
                 if perf() - t_state > cfg.lost_timeout * 1e9:
                     raise NotConnected(
                         f"no RobotState for {cfg.lost_timeout * 1000:.0f} ms during control")
-                if self.stats.count:
-                    self.udp.send_command(self._cmd)  # same id, same bytes
+                if self.stats.count:  # nothing is sent: see the module docstring
                     self.stats.resends += 1
                 if self.on_cycle is not None:
                     self.on_cycle(False)
