@@ -47,15 +47,23 @@ def errors(sim: SimProcess) -> list[str]:
     return sim.control.status()["errors"]
 
 
-@pytest.fixture(scope="module")
-def sim():
-    with SimProcess("xMatePro7", extra_args=SIM_ARGS) as s:
+# The real controller's rule for which command runs is not published (rci-wire.md 6.7): the
+# client must work under both the simulator's policies, with the state stream stalling 2-8 ms
+# every few hundred ms (states held and delivered together, ids unchanged) so that the loop's
+# state timeouts happen in every test.
+HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8, mode="burst")
+
+
+@pytest.fixture(scope="module", params=["arrival", "first-per-id"])
+def sim(request):
+    with SimProcess("xMatePro7", extra_args=SIM_ARGS, command_policy=request.param) as s:
         yield s
 
 
 @pytest.fixture
 def robot(sim):
     sim.control.reset(motors_on=True)
+    sim.control.set_hiccups(**HICCUPS, seed=3)
     r = connect(sim)
     yield r
     r.close()
