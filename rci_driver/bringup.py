@@ -108,6 +108,8 @@ def node_arguments(args: Args, robot: tuple[str, int], local: tuple[str, int]) -
         "robot_address": robot[0], "robot_port": robot[1],
         "local_address": local[0], "local_port": local[1],
         "robot_model": args.robot_model, "joint_prefix": args.prefix,
+        "base_frame": f"{args.prefix}base_link", "tcp_frame": f"{args.prefix}tcp",
+        "fc_frame": f"{args.prefix}fc_frame",
         "recording.enabled": args.record, "controller": args.controller,
     }
     if args.use_fake_hardware:
