@@ -91,9 +91,10 @@ class NodeUnderTest:
     def __init__(self, model: str = "xMatePro7", params: dict | None = None,
                  plugins: bool = True, domain: int | None = None, namespace: str = "",
                  loss_threshold: int = 20, recording: Path | None = None,
-                 sim_first: bool = True) -> None:
+                 sim_first: bool = True, command_policy: str | None = None) -> None:
         """`recording`: a folder for the node's session bag (recording on); None: off.
-        `sim_first=False`: the node starts with no controller there (start_sim() later)."""
+        `sim_first=False`: the node starts with no controller there (start_sim() later).
+        `command_policy`: the simulator's (--command-policy; None: its default, arrival)."""
         self.model = model
         self.ns = namespace  # e.g. "/second": topics /second/joint_states, node /second/rci_driver
         self.node_name = f"{namespace}{NODE}"
@@ -103,6 +104,7 @@ class NodeUnderTest:
         self.loss_threshold = loss_threshold
         self.recording = recording
         self.sim_first = sim_first
+        self.command_policy = command_policy
         self.sim: SimProcess | None = None
         self.proc: subprocess.Popen | None = None
         self._log = None
@@ -115,7 +117,8 @@ class NodeUnderTest:
         from rclpy.executors import SingleThreadedExecutor
 
         address, port = pick_endpoint()
-        self.sim = SimProcess(self.model, address, port, loss_threshold=self.loss_threshold)
+        self.sim = SimProcess(self.model, address, port, loss_threshold=self.loss_threshold,
+                              command_policy=self.command_policy)
         if self.sim_first:
             self.sim.start()
         params = {"robot_address": address, "robot_port": port,
