@@ -4,14 +4,19 @@ Two clients in the same run, idle and (with --hog) with a busy process on the ot
 * baseline: a bare echo client (receive, answer the same id with the measured q; no shaping,
   no controller) — the floor of Python UDP request/reply on this machine;
 * rci_driver: control() with a callback streaming a smooth joint motion, through shaping.
-Targets (issue 3): response p99.9 < 200 µs, success rate >= 99.9 %, no run of >= 5 misses.
+Targets (issue 14): response p99.9 <= 3x the echo's p99.9 of the same run and <= 200 µs,
+success rate >= 99.95 %, no run of >= 3 missed cycles. --cpu pins both clients (realtime.cpu).
+--arms 2: two simulators (xMatePro7, xMate3) and two clients in two processes at once, both
+echoes, then both rci_driver loops, with the default real-time settings (the spin slot rule of
+rt.SpinClaim decides which loop may busy-wait). The last line is the ratio of the p99.9s.
 
-    .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--model xMatePro7]
+    .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--cpu 1] [--arms 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import subprocess
 import sys
@@ -109,7 +114,101 @@ def run_driver(robot: Robot, seconds: float, priority: int,
         print(f"       run stopped after {k[0]} cycles: {e}")
         robot.automatic_error_recovery()
     s = robot.last_loop.stats
+    run_driver.spinning = robot.last_loop.spinning
     return s.response_ns[: min(s.count, len(s.response_ns))].copy()
+
+
+TARGET_RATIO, TARGET_US, TARGET_SUCCESS, TARGET_RUN = 3.0, 200.0, 0.9995, 3
+
+
+def meets(resp: np.ndarray, fig: dict, echo_p999: float | None) -> bool:
+    p999 = np.percentile(resp, 99.9) / 1000 if len(resp) else float("inf")
+    ratio_ok = echo_p999 is None or p999 <= TARGET_RATIO * echo_p999
+    return (ratio_ok and p999 <= TARGET_US and fig["success"] >= TARGET_SUCCESS
+            and fig["longest"] < TARGET_RUN)
+
+
+def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
+           echo_p999: float | None, extra: str = "") -> float:
+    """Print one client's figures; returns its p99.9 (µs)."""
+    p999 = float(np.percentile(resp, 99.9) / 1000) if len(resp) else float("nan")
+    ratio = f"  p99.9 {p999 / echo_p999:.1f}x the echo's" if echo_p999 else ""
+    print(f"[{load:4}] {name:<14} response {percentiles_us(resp)}{ratio}")
+    print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} % (last "
+          f"1000 cycles {fig['window'] * 100:.1f} %)  missed "
+          f"{fig['missed']}  longest miss run {fig['longest']}  states "
+          f"{fig['states']}  -> {'meets' if meets(resp, fig, echo_p999) else 'MISSES'} "
+          f"targets{extra}")
+    print(f"       {'':<14} host steal during the run {stolen:.2f} s, load average "
+          f"{os.getloadavg()[0]:.2f}")
+    return p999
+
+
+def one_load(load: str, model: str, seconds: float, priority: int, spin) -> float:
+    """Echo, then rci_driver, on one simulator; returns the ratio of their p99.9."""
+    with SimProcess(model, extra_args=("--motors-on",)) as sim, \
+            Robot(sim.address, sim.port, local_address=sim.client_address,
+                  local_port=sim.client_port, model=model) as robot:
+        echo = None
+        for name in ("baseline echo", "rci_driver"):
+            sim.control.reset_counters()
+            steal0 = steal_s()
+            resp = (run_driver(robot, seconds, priority, spin) if echo is not None
+                    else run_baseline(robot, seconds, priority))
+            fig = sim_figures(sim)
+            extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
+                     if echo is not None else "")
+            p = report(load, name, resp, fig, steal_s() - steal0, echo, extra)
+            if echo is None:
+                echo = p
+    return p / echo
+
+
+def _arm(model: str, seconds: float, priority: int, barrier, out) -> None:
+    """One arm of the two-arm phase, in a process of its own (no shared GIL)."""
+    try:
+        with SimProcess(model, extra_args=("--motors-on",)) as sim, \
+                Robot(sim.address, sim.port, local_address=sim.client_address,
+                      local_port=sim.client_port, model=model) as robot:
+            res = {}
+            for name in ("echo", "driver"):
+                barrier.wait(60)
+                sim.control.reset_counters()
+                resp = (run_baseline(robot, seconds, priority) if name == "echo"
+                        else run_driver(robot, seconds, priority))
+                res[name] = (resp, sim_figures(sim))
+            res["spinning"] = run_driver.spinning
+            out.put((model, res))
+    except Exception as e:  # noqa: BLE001 - reported by the parent
+        barrier.abort()
+        out.put((model, f"{type(e).__name__}: {e}"))
+
+
+def two_arms(load: str, seconds: float, priority: int) -> float:
+    """Two simulators and two clients at once; returns the worse ratio of the two."""
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(2), ctx.Queue()
+    models = ("xMatePro7", "xMate3")
+    procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out)) for m in models]
+    steal0 = steal_s()
+    for p in procs:
+        p.start()
+    results = dict(out.get(timeout=4 * seconds + 120) for _ in procs)
+    for p in procs:
+        p.join(30)
+    stolen = steal_s() - steal0
+    worst = 0.0
+    for model in models:
+        res = results[model]
+        if isinstance(res, str):
+            print(f"[{load:4}] {model}: failed: {res}")
+            worst = float("inf")
+            continue
+        echo = report(load, f"{model} echo", *res["echo"], stolen, None)
+        spin = "on" if res["spinning"] else "off (no spin slot)"
+        p = report(load, f"{model} loop", *res["driver"], stolen, echo, f"; loop spin {spin}")
+        worst = max(worst, p / echo)
+    return worst
 
 
 def main() -> None:
@@ -120,36 +219,29 @@ def main() -> None:
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (0 = none)")
     ap.add_argument("--spin-us", type=float, default=None,
                     help="the loop's busy-wait before each state (default: LoopConfig's)")
+    ap.add_argument("--cpu", type=int, default=None, help="pin the clients to this CPU")
+    ap.add_argument("--arms", type=int, default=1, choices=(1, 2),
+                    help="2: two simulators and two loops at once (xMatePro7 and xMate3)")
     args = ap.parse_args()
     loads = ["idle"] + (["hog"] if args.hog else [])
     spin = None if args.spin_us is None else args.spin_us * 1e-6
-    print(f"{args.model}, {args.seconds:g} s per run, client SCHED_FIFO {args.priority}, "
-          f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
+    print(f"{args.model if args.arms == 1 else 'xMatePro7 + xMate3 at once'}, {args.seconds:g} s "
+          f"per run, client SCHED_FIFO {args.priority}, {os.cpu_count()} cores"
+          f"{f', clients pinned to CPU {args.cpu}' if args.cpu is not None else ''}, load "
+          f"average {os.getloadavg()[0]:.2f}")
+    ratios = {}
     for load in loads:
         h = hog() if load == "hog" else None
         try:
-            with SimProcess(args.model, extra_args=("--motors-on",)) as sim:
-                with Robot(sim.address, sim.port, local_address=sim.client_address,
-                           local_port=sim.client_port, model=args.model) as robot:
-                    for name, fn in (("baseline echo", run_baseline), ("rci_driver", run_driver)):
-                        sim.control.reset_counters()
-                        steal0 = steal_s()
-                        resp = (run_driver(robot, args.seconds, args.priority, spin)
-                                if fn is run_driver else fn(robot, args.seconds, args.priority))
-                        fig = sim_figures(sim)
-                        ok = (np.percentile(resp, 99.9) < 200e3 and fig["success"] >= 0.999
-                              and fig["longest"] < 5)
-                        print(f"[{load:4}] {name:<14} response {percentiles_us(resp)}")
-                        print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} % (last "
-                              f"1000 cycles {fig['window'] * 100:.1f} %)  missed "
-                              f"{fig['missed']}  longest miss run {fig['longest']}  states "
-                              f"{fig['states']}  -> {'meets' if ok else 'MISSES'} targets")
-                        stolen = steal_s() - steal0
-                        print(f"       {'':<14} host steal during the run {stolen:.2f} s "
-                              "(/proc/stat: the VM wanted a CPU the host gave elsewhere)")
+            ratios[load] = (two_arms(load, args.seconds, args.priority) if args.arms == 2 else
+                            one_load(load, args.model, args.seconds, args.priority, spin))
         finally:
             if h is not None:
                 h.kill()
+                h.wait()
+    print("ratio p99.9 rci_driver/echo: " + " ".join(f"{k} {v:.1f}" for k, v in ratios.items()))
 
 
 if __name__ == "__main__":

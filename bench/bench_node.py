@@ -1,8 +1,11 @@
 """The ROS 2 node against the simulator, beside the client alone: what ROS costs the 1 kHz loop.
 
 1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
-2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz, MoveJoints
-   goals back and forth for N s, this process subscribing to both topics.
+2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz and
+   recording on, MoveJoints goals back and forth for N s, this process subscribing to both;
+3. overload, on purpose: every state topic at 1 kHz (joint_states, robot_state, wrench,
+   wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
+   publish the newest states and count what it skipped, the latency must stay bounded.
 Printed side by side: loop response time (client: every cycle; node: per 1000-cycle window
 from link_statistics), the simulated controller's success rate, missed cycles and longest miss
 run, then the node's achieved topic rates, topic latency (header stamp -> receipt here) and CPU
@@ -18,6 +21,7 @@ import argparse
 import os
 import struct
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -103,9 +107,10 @@ def published(diag) -> tuple[float, dict]:
     m = diag.wait(lambda m: any(s.name == "rci_driver: link" for s in m.status), timeout=5.0)
     m = diag.messages[-1] if diag.messages else m
     for s in m.status:
-        if s.name == "rci_driver: link":
-            return time.monotonic(), {kv.key[10:]: int(kv.value) for kv in s.values
-                                      if kv.key.startswith("published ")}
+        if s.name == "rci_driver: link":  # "published <topic>" -> topic; "skipped <topic>" kept
+            return time.monotonic(), {
+                (kv.key[10:] if kv.key.startswith("published ") else kv.key): int(kv.value)
+                for kv in s.values if kv.key.startswith(("published ", "skipped "))}
     return time.monotonic(), {}
 
 
@@ -232,9 +237,22 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         lat, lat_rs = js.latency(), rs.latency()
         stats = list(ls.messages)
         client.destroy()
+        sim = sim_counters(rig.sim)
+        # overload: every state topic at 1 kHz, more than the node can publish
+        rig.set_params(wrench_rate=1000.0, tcp_pose_rate=1000.0)
+        time.sleep(1.0)
+        js.clear()
+        rs.clear()
+        c0, t0, d0 = cpu_seconds(pid), time.monotonic(), published(diag)
+        time.sleep(max(5.0, seconds / 4))
+        over_t = time.monotonic() - t0
+        over = {"node_cpu": (cpu_seconds(pid) - c0) / over_t, "child_cpu": float("nan"),
+                "js_rate": len(js.times) / over_t, "rs_rate": len(rs.times) / over_t,
+                "published": rate(d0, published(diag)), "latency_js": js.latency(),
+                "latency_rs": rs.latency()}
         return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
                 "latency_js": lat, "latency_rs": lat_rs, "link": stats,
-                "sim": sim_counters(rig.sim)}
+                "sim": sim, "overload": over}
     finally:
         rig.stop()
 
@@ -286,16 +304,21 @@ def report(client: dict, node: dict, seconds: float) -> None:
     if node["failures"]:
         print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
     print("\n=== topics (this process subscribing raw: no deserialization) ===")
-    for phase in ("idle", "moving"):
+    for phase in ("idle", "moving", "overload"):
         d = node[phase]
         pub = d["published"]
-        print(f"{phase:<7} published by the node: joint_states {pub.get('joint_states', 0):6.1f}/s"
+        print(f"{phase:<8} published by the node: joint_states {pub.get('joint_states', 0):6.1f}/s"
               f"  robot_state {pub.get('robot_state', 0):6.1f}/s (1000 asked); received here: "
               f"{d['js_rate']:6.1f}/s, {d['rs_rate']:6.1f}/s")
-        print(f"        CPU: node {d['node_cpu'] * 100:5.1f} %, real-time child "
+        print("         skipped (newer state published instead): " + ", ".join(
+            f"{k[8:]} {v:.1f}/s" for k, v in pub.items() if k.startswith("skipped ")))
+        print(f"         CPU: node {d['node_cpu'] * 100:5.1f} %, real-time child "
               f"{d['child_cpu'] * 100:5.1f} % of one core")
-    print(f"latency joint_states  {_lat(node['latency_js'])}")
-    print(f"latency robot_state   {_lat(node['latency_rs'])}")
+    print(f"latency joint_states  {_lat(node['latency_js'])}   (moving)")
+    print(f"latency robot_state   {_lat(node['latency_rs'])}   (moving)")
+    over = node["overload"]
+    print(f"latency joint_states  {_lat(over['latency_js'])}   (overload: all 5 topics at 1 kHz)")
+    print(f"latency robot_state   {_lat(over['latency_rs'])}   (overload)")
 
 
 def main() -> None:
@@ -308,7 +331,8 @@ def main() -> None:
     h = hog() if args.hog else None
     try:
         client = run_client(args.model, args.seconds, args.priority)
-        node = run_node(args.model, args.seconds, args.priority)
+        with tempfile.TemporaryDirectory(prefix="bench_node_") as bag:
+            node = run_node(args.model, args.seconds, args.priority, recording=bag)
     finally:
         if h is not None:
             h.kill()

@@ -19,6 +19,7 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -31,6 +32,7 @@ HMI_HINT = ("check that RCI is enabled on the robot's HMI, that the PC address a
 
 
 LOOPBACK_ONLY_ENV = "RCI_DRIVER_LOOPBACK_ONLY"
+WARM_EVERY = 100e-6  # s between two warm-ups (recv_state's on_spin) while spinning
 
 
 def check_destination(address: str) -> str:
@@ -230,6 +232,7 @@ class UdpLink:
         self._fileno = sock.fileno()
         self._poll = select.poll()
         self._poll.register(sock, select.POLLIN)
+        self._readable = (sock,)
         # One byte more than a state: a longer datagram fills it and is seen as malformed.
         self._buf = np.zeros(wire.STATE_SIZE + 1, dtype=np.uint8)
         self._state_bytes = memoryview(self._buf)[: wire.STATE_SIZE]
@@ -251,14 +254,19 @@ class UdpLink:
         return UdpStats(self.received, self.rejected_sources, self.malformed,
                         self.last_rejected_source, self.last_malformed, self.send_dropped)
 
-    def recv_state(self, out: np.ndarray, timeout: float, spin_after: float | None = None) -> bool:
+    def recv_state(self, out: np.ndarray, timeout: float, spin_after: float | None = None,
+                   on_spin: Callable[[], None] | None = None, polite: bool = False) -> bool:
         """Receive the next valid RobotState from the controller into `out` (a wire.new_state()
         record); False if none arrived within `timeout` s (0: only what is already queued).
         Foreign and malformed datagrams are counted and skipped; `out` changes only on True.
 
         spin_after: sleep only this long (s), then busy-poll until the timeout. A virtual CPU
         that halts while waiting can take milliseconds to be woken by the datagram; spinning
-        through the short window where the next state is due keeps it awake."""
+        through the short window where the next state is due keeps it awake. `on_spin` runs
+        when the spinning starts and every WARM_EVERY s of it (the loop warms its working set
+        there: the spin itself would push it out of the caches); `polite`: yield
+        the CPU on every poll of the spin (at real-time priority, so that another task of the
+        same priority, e.g. a simulator on this core, runs at once instead of after the spin)."""
         sock = self._sock
         if sock is None:
             raise NotConnected("the UDP link is closed")
@@ -272,11 +280,18 @@ class UdpLink:
                     if timeout <= 0:
                         return False
                     deadline = now + timeout
-                    spin_from = deadline if spin_after is None else now + spin_after
+                    spin_from = next_warm = deadline if spin_after is None else now + spin_after
                 elif now >= deadline:
                     return False
-                if now < spin_from:  # sleep (woken by a datagram) until the spinning starts
-                    self._poll.poll(max(min(spin_from, deadline) - now, 0.0) * 1000.0)
+                if now < spin_from:  # sleep (woken by a datagram) until the spinning starts;
+                    # select, not poll: poll's timeout is whole milliseconds, rounded up, so a
+                    # sub-millisecond sleep before a spin would outlast the state it waits for
+                    select.select(self._readable, (), (), max(min(spin_from, deadline) - now, 0.0))
+                elif on_spin is not None and now >= next_warm:
+                    on_spin()
+                    next_warm = time.monotonic() + WARM_EVERY
+                elif polite:
+                    os.sched_yield()
                 continue
             except ConnectionRefusedError:
                 continue  # an ICMP error for an earlier command; nothing to receive
@@ -326,8 +341,9 @@ class UdpLink:
             n += 1
         return n
 
-    def send_command(self, rec: np.ndarray) -> bool:
-        """Send a RobotCommand record (wire.new_command()) to the controller, from its memory.
+    def send_command(self, rec) -> bool:
+        """Send a RobotCommand record (wire.new_command(), or a memoryview of its bytes: the
+        loop's, which skips numpy's buffer export) to the controller, from its memory.
         False if the kernel's send queue was full (counted in send_dropped)."""
         try:
             self._sock.sendto(rec, self._dest)

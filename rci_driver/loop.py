@@ -26,11 +26,22 @@ where they are not:
   powered off from outside, a StopMove from elsewhere): MotionEnded;
 * a finished motion is brought to rest by the shaper before the loop returns (the manual requires
   zero velocity and acceleration at the end), then the caller sends StopMove.
-Nothing here logs, locks or allocates per cycle beyond small numpy temporaries.
+The cycle, from the datagram's arrival: header checks on the record's bytes, the controller,
+the shaper, the command packed into its bytes, the send; only then statistics, the log of the
+last cycles and the host's hook (snapshot, recording). Joint outputs in the steady pass go
+through on Python floats and struct (no numpy call between arrival and send). While the next
+state is due the loop busy-polls (`LoopConfig.spin`) and warms that path (a dry run of the
+shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches.
+At real-time priority it spins only with one of the machine's spin slots (rt.SpinClaim: one core
+fewer than there are, shared by every loop on the machine), yields on every poll of the spin to
+tasks of the same priority, and never spins past the state's deadline: a late state is waited
+for asleep. Nothing here logs, locks or allocates per cycle beyond small numpy temporaries in
+the non-steady shaping paths.
 """
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +51,7 @@ import numpy as np
 
 from . import wire
 from .errors import ControlError, NotConnected
+from .rt import SpinClaim, at_realtime_priority
 from .shaping import CartesianShaper, JointShaper, ShapingConfig, ShapingError, TorqueShaper
 from .spec import RobotSpec
 
@@ -115,7 +127,8 @@ class LoopConfig:
     late_limit: int = 20  # consecutive late cycles that make the controller faulty
     late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)
     # s before the next state is due from which the wait busy-polls instead of sleeping (a
-    # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core.
+    # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core. At
+    # real-time priority only with a spin slot (rt.SpinClaim), else the loop sleeps.
     spin: float = 0.0003
     on_controller_error: LoopPolicy = LoopPolicy.STOP
     log_length: int = 50
@@ -190,12 +203,29 @@ class RealtimeLoop:
         self._spare = wire.new_state()
         self.controller: Controller | None = None
         self._next: Controller | None = None
+        self.spinning = False  # the last run busy-polled before states (see LoopConfig.spin)
+        # The bytes of the records, for the hot path's struct packing and memoryview copies.
+        self._cmd_mv = memoryview(self._cmd.reshape(1).view(np.uint8))
+        self._state_mv = memoryview(self._state.reshape(1).view(np.uint8))
+        self._state_log_mv = memoryview(self._state_log.view(np.uint8))
+        self._cmd_log_mv = memoryview(self._cmd_log.view(np.uint8))
+        self._scratch = bytearray(wire.COMMAND_SIZE)  # _warm(): packed, never sent
+        self._warm_n = np.zeros(self.packing.n)
+        c_at, s_at = wire.COMMAND_DTYPE.fields, wire.STATE_DTYPE.fields
+        pose = slice(c_at["toolTobase_pos_c"][1], c_at["toolTobase_pos_c"][1] + 128)
+        self._pose_c, self._q_at = pose, c_at["q_c"][1]
+        self._pose_m = slice(s_at["toolTobase_pos_m"][1], s_at["toolTobase_pos_m"][1] + 128)
+        self._pack_id = struct.Struct(">Q").pack_into
+        # n joint positions straight into q_c (slots 0..n-1; the unused slot stays 0)
+        self._pack_q = (struct.Struct(f"<{self.packing.n}d").pack_into
+                        if self.packing._contiguous else None)
 
     # -- the log of the last cycles, for ControlError -------------------------------------
     def _log(self) -> None:
         i = self._log_count % len(self._state_log)
-        self._state_log[i] = self._state
-        self._cmd_log[i] = self._cmd
+        S, C = wire.STATE_SIZE, wire.COMMAND_SIZE
+        self._state_log_mv[i * S : i * S + S] = self._state_mv
+        self._cmd_log_mv[i * C : i * C + C] = self._cmd_mv
         self._log_count += 1
 
     def recent(self) -> list[tuple[wire.RobotState, np.ndarray]]:
@@ -232,6 +262,12 @@ class RealtimeLoop:
     def _fill(self, kind: OutputKind, shaped, psi, mid: int) -> None:
         """Write the shaped output into the command record as rci-wire.md section 5 says."""
         cmd = self._cmd
+        if kind is OutputKind.JOINT and self._pack_q is not None:  # the hot path: struct only
+            mv = self._cmd_mv
+            self._pack_id(mv, 0, mid)
+            self._pack_q(mv, self._q_at, *shaped)
+            mv[self._pose_c] = self._state_mv[self._pose_m]
+            return
         self._cmd_id[...] = mid
         if kind is OutputKind.JOINT:
             self.packing.pack(self._cmd_q, shaped)
@@ -262,7 +298,27 @@ class RealtimeLoop:
 
     # -- the cycle --------------------------------------------------------------------------
     def _receive(self, timeout: float, spin_after: float | None = None) -> bool:
-        return self.udp.recv_state(self._state, timeout, spin_after)
+        return self.udp.recv_state(self._state, timeout, spin_after, self._warm, self._polite)
+
+    def _warm(self) -> None:
+        """Touch what the next cycle uses (header probe, shaper's steady pass, packing) without
+        changing anything: run in the spin just before a state is due."""
+        probe = self._probe
+        probe.has_errors()
+        mid = probe.message_id()
+        probe.robot_mode()
+        np.add(self._view.q, 0.0, out=self._warm_n)  # what a controller reads first, and numpy
+        shaper = self._shaper
+        if shaper is None:
+            return
+        warm = getattr(shaper, "warm", None)
+        if warm is not None:
+            warm()
+        if self._warm_q is not None:  # joint outputs packed by struct
+            mv = self._scratch
+            self._pack_id(mv, 0, mid)
+            self._pack_q(mv, self._q_at, *self._warm_q)
+            mv[self._pose_c] = self._state_mv[self._pose_m]
 
     def _unanswered(self, rec: np.ndarray) -> None:
         if self.on_unanswered is not None:
@@ -300,13 +356,31 @@ class RealtimeLoop:
 
     def run(self, controller: Controller) -> wire.RobotState:
         """Run `controller` until it finishes, `stop_requested` is set, or an error stops it."""
+        self._polite = at_realtime_priority()
+        claim = SpinClaim() if self._polite and self.config.spin > 0 else None
+        self.spinning = self.config.spin > 0 and (claim is None or claim.granted)
+        try:
+            return self._run(controller)
+        finally:
+            self._shaper = self._warm_q = None
+            if claim is not None:
+                claim.release()
+
+    _polite = False
+    _shaper = None
+    _warm_q = None
+
+    def _run(self, controller: Controller) -> wire.RobotState:
         cfg = self.config
         cycle = self.spec.cycle_time
         self.wait_first_state()
         self._check_errors()
         self._unanswered(self._state)  # the motion starts on the next one
         kind = controller.kind
-        shaper = self._make_shaper(kind)
+        shaper = self._shaper = self._make_shaper(kind)
+        # joint outputs: the steady pass hands over its floats, packed by struct (_fill)
+        joint_fast = kind is OutputKind.JOINT and self._pack_q is not None
+        shape = shaper.shape_values if joint_fast else shaper.shape
         self._cmd[...] = 0
         self.controller = controller
         controller.start(self._view)
@@ -320,11 +394,14 @@ class RealtimeLoop:
         failed: BaseException | None = None
         perf = time.perf_counter_ns
         t_state = perf()
-        spin_lead = int((cycle - cfg.spin) * 1e9) if cfg.spin > 0 else None
+        spin_lead = int((cycle - cfg.spin) * 1e9) if self.spinning else None
+        late_budget_ns = cfg.late_budget * 1e9
         behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
         probe, move_mode = self._probe, int(wire.RobotMode.MOVE)
         while True:
             spin_after = None if spin_lead is None else (t_state + spin_lead - perf()) * 1e-9
+            if spin_after is not None and spin_after < 0:  # the state is late: wait asleep
+                spin_after = None
             if not self._receive(cfg.state_timeout, spin_after):
                 if perf() - t_state > cfg.lost_timeout * 1e9:
                     raise NotConnected(
@@ -337,7 +414,8 @@ class RealtimeLoop:
             t_prev, t_state = t_state, perf()
             if t_state - t_prev > behind_ns:  # woken late or a slow cycle: answer the newest
                 self._catch_up()
-            self._check_errors()
+            if probe.has_errors():
+                self._check_errors()
             mid = probe.message_id()
             if mid <= last_id:  # a duplicated or reordered datagram: never answer the past
                 self.stats.stale += 1
@@ -373,7 +451,7 @@ class RealtimeLoop:
                     if kind is OutputKind.CARTESIAN and isinstance(out, tuple):
                         out, psi = out
                     took = perf() - t_state
-                    if took > cfg.late_budget * 1e9:
+                    if took > late_budget_ns:
                         self.stats.late += 1
                         late_run += 1
                         late_ns += took
@@ -385,7 +463,7 @@ class RealtimeLoop:
                                 f"({late_ns * 1e-6:.1f} ms in all; the budget is one cycle)")
                     else:
                         late_run = late_ns = 0
-                    shaped = shaper.shape(out, steps)
+                    shaped = shape(out, steps)
                     target = out
                 except ShapingError as e:
                     self.stats.refused += 1
@@ -399,8 +477,10 @@ class RealtimeLoop:
                 if failed:
                     finishing = True
             self._fill(kind, shaped, psi, mid)
-            self.udp.send_command(self._cmd)
+            self.udp.send_command(self._cmd_mv)
             self.stats.add(perf() - t_state)
+            if joint_fast:
+                self._warm_q = shaped
             self._log()
             if self.on_cycle is not None:
                 self.on_cycle(True)

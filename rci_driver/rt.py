@@ -6,9 +6,11 @@ and say exactly what we got so diagnostics can show it.
 
 from __future__ import annotations
 
+import fcntl
 import gc
 import os
 import platform
+import tempfile
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
@@ -104,3 +106,51 @@ def gc_paused():
         gc.unfreeze()
         if was:
             gc.enable()
+
+
+SPIN_DIR = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+
+
+def spin_slots() -> int:
+    """How many loops on this machine may busy-wait at real-time priority at once: one core
+    fewer than there are, so a core always stays free of spins for the simulators, the other
+    loops (which then sleep) and everything else."""
+    return max(0, (os.cpu_count() or 1) - 1)
+
+
+class SpinClaim:
+    """One of the machine's spin_slots(), held by a loop at real-time priority while it runs.
+
+    A slot is an flock on a file in SPIN_DIR shared by every process of this machine; the
+    kernel releases it when the holder closes it or dies, so a crashed loop never keeps one."""
+
+    def __init__(self) -> None:
+        self._fd: int | None = None
+        self.slots = spin_slots()
+        for k in range(self.slots):
+            path = os.path.join(SPIN_DIR, f"rci_driver-spin-{k}.lock")
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError:
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                continue
+            self._fd = fd
+            break
+
+    @property
+    def granted(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)  # closing the only descriptor drops the lock
+
+
+def at_realtime_priority() -> bool:
+    """The calling thread runs SCHED_FIFO or SCHED_RR (a busy-wait there starves others)."""
+    return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)

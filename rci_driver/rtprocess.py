@@ -16,6 +16,7 @@ import dataclasses
 import importlib
 import multiprocessing as mp
 import signal
+import struct
 import time
 import traceback
 
@@ -60,6 +61,14 @@ LOG_DTYPE = np.dtype([
     ("command", wire.COMMAND_DTYPE),
 ])
 STATS_WINDOW = 1000  # cycles per published response-time window
+# Byte offsets for the per-cycle publishing: memoryview copies, not numpy field assignments.
+_LOG_HEAD = struct.Struct("<dq")  # t_recv, response_ns: the first fields of LOG_DTYPE
+assert LOG_DTYPE.fields["response_ns"][1] == 8
+_LOG_STATE, _LOG_CMD = LOG_DTYPE.fields["state"][1], LOG_DTYPE.fields["command"][1]
+_ST_STATE = STATUS_DTYPE.fields["state"][1]
+_ST_T = STATUS_DTYPE.fields["t_state"][1]
+_ST_CONNECTED = STATUS_DTYPE.fields["connected"][1]
+_F64 = struct.Struct("<d")
 
 
 # The reply to a hand-over that arrived after the running controller ended (finished or
@@ -108,23 +117,33 @@ class _Child:
         self._t_state = 0.0
         self._window = 0
         self._quit = False
+        self._views: dict[int, tuple[np.ndarray, memoryview]] = {}  # id(record) -> its bytes
 
     # -- publishing -----------------------------------------------------------------------
+    def _bytes(self, rec: np.ndarray) -> memoryview:
+        """The bytes of a record the loop reuses every cycle (made once per record)."""
+        v = self._views.get(id(rec))
+        if v is None or v[0] is not rec:
+            v = self._views[id(rec)] = (rec, memoryview(rec.reshape(1).view(np.uint8)))
+        return v[1]
+
     def _publish(self, state: np.ndarray, command: np.ndarray | None, response_ns: int) -> None:
+        """Into the ring (the recorder and topics) and the status snapshot: byte copies."""
         now = time.time()
         self._t_state = now
-        slot = self.ring.slot()
-        slot["t_recv"] = now
-        slot["response_ns"] = response_ns
-        slot["state"] = state
+        ring = self.ring
+        raw, at = ring.raw, ring.slot_offset()
+        s = self._bytes(state)
+        _LOG_HEAD.pack_into(raw, at, now, response_ns)
+        raw[at + _LOG_STATE : at + _LOG_STATE + wire.STATE_SIZE] = s
         if command is not None:
-            slot["command"] = command
-        self.ring.commit()
-        st = self.status.writer_view()
+            raw[at + _LOG_CMD : at + _LOG_CMD + wire.COMMAND_SIZE] = self._bytes(command)
+        ring.commit()
+        st = self.status.raw
         self.status.begin()
-        st["state"] = state
-        st["t_state"] = now
-        st["connected"] = 1
+        st[_ST_STATE : _ST_STATE + wire.STATE_SIZE] = s
+        _F64.pack_into(st, _ST_T, now)
+        st[_ST_CONNECTED] = 1
         self.status.end()
 
     def _publish_stats(self, force: bool = False) -> None:
@@ -208,6 +227,7 @@ class _Child:
             return
         self.loop = RealtimeLoop(self.udp, self.spec, self.config, on_cycle=self._on_cycle,
                                  on_unanswered=self._on_unanswered)
+        self._views.clear()  # the last loop's records
         self._set(moving=1, controller=controller.name.encode()[:63], fault=b"")
         # ("failed", name, text, error bits, robot_side): robot_side when the robot (or the link
         # to it) ended the motion, not the controller: error_recovery may restart it.

@@ -114,6 +114,20 @@ def _gain_over(gain: float, cycles: int) -> float:
     return 1.0 - (1.0 - gain) ** cycles
 
 
+def _ramp_weights(gain: float, cycles: int) -> tuple[float, float, float]:
+    """(w_y, w_r, w_d): the low-pass after `cycles` cycles whose input moved linearly from r to
+    r + d (the cycles between lost states) is w_y y + w_r r + w_d d. A moving target then stays
+    as smooth through a lost state as without one; with _gain_over's constant input the filter
+    lag jumps there, which read as an acceleration and jerk spike and sent the shaper into
+    chase and merge for tens of cycles (bench/profile_cycle.py)."""
+    a = 1.0 - gain
+    ak = a**cycles
+    k = cycles
+    # sum over j = 1..k of j a^(k-j), in closed form (k may be large)
+    s = k * (1.0 - ak) / gain - a * (1.0 - k * a ** (k - 1) + (k - 1) * ak) / (gain * gain)
+    return ak, 1.0 - ak, gain * s / k
+
+
 def lowpass_gain(cutoff_hz: float, dt: float) -> float | None:
     """The vendor's (libfranka's) first-order gain k/(k+1), k = 2 pi f dt; None when off."""
     if cutoff_hz >= OFF_HZ:
@@ -553,18 +567,26 @@ class _PassStream:
         self.ih = 1.0 / s._h
         self.gain = s._gain
         self.rows: list[list[float]] | None = None  # the last 4 targets, oldest first, or None
+        self._spare = [0.0] * n  # the next command's list (the oldest row, recycled)
+        self._dry = [0.0] * n  # warm(): computed, never kept
+        self.last_x: list[float] | None = None  # the last target (before clamp and filter)
 
     def start(self, xh: np.ndarray) -> None:
         self.rows = xh.tolist()
+        self.last_x = None
 
-    def step(self, q_target) -> list[float] | None:
-        """The next command if the target passes unchanged; None (nothing changed) if not."""
+    def step(self, q_target, commit: bool = True) -> list[float] | None:
+        """The next command if the target passes unchanged; None (nothing changed) if not.
+        The list returned is the shaper's own (valid until the 4th next step). commit=False:
+        the same work without keeping anything (warm(): the code and data made hot)."""
         if isinstance(q_target, np.ndarray):
             if q_target.shape != (self.n,):
                 return None
-            x = q_target.tolist()
+            x = q_target.tolist()  # a list of our own
         elif isinstance(q_target, (list, tuple)) and len(q_target) == self.n:
             x = q_target
+            if commit:
+                x = list(x)  # kept as the filter's last input: the caller may change theirs
         else:
             return None
         try:
@@ -578,29 +600,31 @@ class _PassStream:
         lo, hi, mid = self.lo, self.hi, self.mid
         iv, ivc, ia, ij, ivr, inear, i2j = (self.iv, self.ivc, self.ia, self.ij, self.ivr,
                                            self.inear, self.i2j)
-        c = [0.0] * self.n
-        worst = 0.0
+        c = self._spare if commit else self._dry
         for i in range(self.n):
             xi = x[i]
             if xi < lo[i]:
                 xi = lo[i]
             elif xi > hi[i]:
                 xi = hi[i]
+            q1 = p1[i]
             if gain is not None:
-                xi = p1[i] + (xi - p1[i]) * gain
+                xi = q1 + (xi - q1) * gain
             c[i] = xi
-            v0 = (xi - p1[i]) * ih
-            v1 = (p1[i] - p2[i]) * ih
+            v0 = (xi - q1) * ih
+            v1 = (q1 - p2[i]) * ih
             a0 = (v0 - v1) * ih
             j = (a0 - (v1 - (p2[i] - p3[i]) * ih) * ih) * ih
             vc = abs(v0 + a0 * 0.5 / ih)
-            g = max(abs(v0) * iv[i], vc * ivc[i], abs(a0) * ia[i], abs(j) * ij[i],
-                    (vc + a0 * a0 * i2j[i]) * ivr[i], abs(xi - mid[i]) * inear[i])
-            if g > worst:
-                worst = g
-        if not worst <= 1.0:
-            return None
-        rows[0], rows[1], rows[2], rows[3] = p3, p2, p1, c
+            # each share of its limit at most 1 (written as comparisons: no max() call)
+            if not (abs(v0) * iv[i] <= 1.0 and vc * ivc[i] <= 1.0 and abs(a0) * ia[i] <= 1.0
+                    and abs(j) * ij[i] <= 1.0 and (vc + a0 * a0 * i2j[i]) * ivr[i] <= 1.0
+                    and abs(xi - mid[i]) * inear[i] <= 1.0):
+                return None
+        if commit:
+            self._spare = rows[0]
+            rows[0], rows[1], rows[2], rows[3] = p3, p2, p1, c
+            self.last_x = x
         return c
 
     def flush(self, s: JointShaper) -> None:
@@ -611,6 +635,9 @@ class _PassStream:
         s._hist[:3] = rows[1:]
         s._hist[3] = rows[3]
         s._xf[:] = rows[3]
+        if self.last_x is not None:  # the filter's last input: the last target, clamped
+            np.minimum(np.maximum(self.last_x, s.q_min, out=s._xr), s.q_max, out=s._xr)
+            self.last_x = None
 
 
 class JointShaper(_Machine):
@@ -639,6 +666,7 @@ class JointShaper(_Machine):
         self._check = _Usage(h, v, a, j, n, near=((lo + hi) / 2.0, (hi - lo) / 2.0 - reach),
                              brake_jerk=jp)
         self._xf = np.zeros(n)  # low-pass state
+        self._xr = np.zeros(n)  # the low-pass's last input (the clamped target)
         self._tmp = np.zeros(n)
         self._out = np.zeros(n)
         self._fast = _PassStream(self)
@@ -650,6 +678,7 @@ class JointShaper(_Machine):
         self._hist[:] = q
         self._xh[:] = q
         self._xf[:] = q
+        self._xr[:] = q
         self._out[:] = q
         self._restart()
 
@@ -682,18 +711,41 @@ class JointShaper(_Machine):
 
         cycles: RCI cycles since the last command (message_id - the last answered id; more than
         1 after a lost state), since the controller differentiates over that time."""
-        self._check_ready("shape")
+        c = self._fast_step(q_target, cycles)
+        if c is None:
+            return self._general(q_target, cycles)
+        self._out[:] = c
+        return self._out
+
+    def shape_values(self, q_target, cycles: int = 1):
+        """shape() for a caller that packs the floats itself (the real-time loop): in the
+        steady pass a list of floats (the shaper's own, valid until the next call; no numpy on
+        that path), else the reused array. Either holds the n joint positions to send."""
+        c = self._fast_step(q_target, cycles)
+        return self._general(q_target, cycles) if c is None else c
+
+    def warm(self) -> None:
+        """Run the steady pass once without keeping anything, on the last target: called while
+        the loop waits for a state, so that the cycle runs on hot caches."""
         fast = self._fast
+        if fast.rows is not None:
+            fast.step(fast.rows[3], commit=False)
+
+    def _fast_step(self, q_target, cycles: int) -> list[float] | None:
         if cycles == 1 and self._mode == _PASS and self._synced >= 3 and self._k1 == 1 \
-                and self._k2 == 1 and FAST_PASS:
+                and self._k2 == 1 and FAST_PASS and self._ready:
+            fast = self._fast
             if fast.rows is None:
                 fast.start(self._xh)
             c = fast.step(q_target)
             if c is not None:
                 self._synced += 1
                 self._irregular += 1
-                self._out[:] = c
-                return self._out
+            return c
+        return None
+
+    def _general(self, q_target, cycles: int) -> np.ndarray:
+        self._check_ready("shape")
         self._flush()
         x = as_vector(q_target, self._n, "q_target", ShapingError)
         self._begin(cycles)
@@ -702,9 +754,18 @@ class JointShaper(_Machine):
         c = xh[3]
         np.minimum(np.maximum(x, self.q_min, out=c), self.q_max, out=c)
         if self._gain is not None:
-            np.subtract(c, self._xf, out=self._tmp)
-            self._tmp *= self._gain if cycles == 1 else _gain_over(self._gain, self._k0)
-            self._xf += self._tmp
+            if cycles == 1:
+                np.subtract(c, self._xf, out=self._tmp)
+                self._tmp *= self._gain
+                self._xf += self._tmp
+            else:  # the input ramped from the last target to this one over the lost cycles
+                wy, wr, wd = _ramp_weights(self._gain, self._k0)
+                np.subtract(c, self._xr, out=self._tmp)
+                self._tmp *= wd
+                self._xf *= wy
+                self._xf += self._tmp
+                self._xf += wr * self._xr
+            self._xr[:] = c
             c[:] = self._xf
         self._hist[3] = c
         self._decide()

@@ -32,7 +32,11 @@ class _Block:
     def name(self) -> str:
         return self.shm.name
 
+    raw: memoryview | None = None  # the payload's bytes (set by the subclass)
+
     def close(self) -> None:
+        if self.raw is not None:
+            self.raw.release()  # an exported slice would keep the mapping from closing
         self.shm.close()
         if self.owner:
             try:
@@ -50,6 +54,7 @@ class Snapshot(_Block):
         buf = self.shm.buf
         self._seq = np.ndarray((), dtype=_SEQ, buffer=buf, offset=0)
         self._rec = np.ndarray((), dtype=self.dtype, buffer=buf, offset=8)
+        self.raw = buf[8 : 8 + self.dtype.itemsize]  # for writers that copy bytes in
         if self.owner:
             self._seq[...] = 0
             self._rec[...] = np.zeros((), self.dtype)
@@ -104,6 +109,9 @@ class Ring(_Block):
         buf = self.shm.buf
         self._head = np.ndarray((), dtype=_SEQ, buffer=buf, offset=0)
         self.records = np.ndarray((self.capacity,), dtype=self.dtype, buffer=buf, offset=8)
+        # the records' bytes, for a writer that fills a slot with memoryview copies (the
+        # real-time loop: no numpy field assignment per cycle); slot k at k * itemsize
+        self.raw = buf[8 : 8 + self.dtype.itemsize * self.capacity]
         if self.owner:
             self._head[...] = 0
 
@@ -114,6 +122,10 @@ class Ring(_Block):
     def slot(self) -> np.ndarray:
         """The record to fill next (then call commit())."""
         return self.records[int(self._head) % self.capacity]
+
+    def slot_offset(self) -> int:
+        """Where the next slot starts in `raw` (then call commit())."""
+        return (int(self._head) % self.capacity) * self.dtype.itemsize
 
     def commit(self) -> None:
         self._head += 1

@@ -39,6 +39,7 @@ class Inputs:
     tcp_requests: int
     hardware_id: str = ""
     published: dict = field(default_factory=dict)  # messages published per state topic
+    skipped: dict = field(default_factory=dict)  # due states not published (publisher behind)
     recording: dict | None = None  # SessionBag.status(); None: no recording status
 
 
@@ -105,6 +106,8 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "states received": int(st["udp_received"]),
             "tcp connected": inp.tcp_connected, "tcp requests": inp.tcp_requests,
             **{f"published {k}": v for k, v in inp.published.items()},
+            # due states the publisher passed over for a newer one (it could not keep up)
+            **{f"skipped {k}": v for k, v in inp.skipped.items()},
         }
         if rate is None:
             level, message = OK, "connected, idle (no commands expected)"

@@ -318,7 +318,7 @@ class Driver:
             last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
             tcp_requests=self.robot.tcp._command_id,
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
-            published=dict(p.published), recording=self.bag.status())
+            published=dict(p.published), skipped=dict(p.skipped), recording=self.bag.status())
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))
         ls = LinkStatistics()

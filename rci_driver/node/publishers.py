@@ -2,8 +2,11 @@
 the configured rates.
 
 A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from Python,
-notes/ros2-from-pypi.md). It drains the child's log ring (every state, in order), so a late
-wake-up delays messages but loses none. State topics are decimations of the 1 kHz stream: a
+notes/ros2-from-pypi.md). Each wake-up it drains the child's log ring: every state goes to the
+recorder, in order; the topics get only the newest due states (at most KEEP_UP per topic per
+wake-up), and the due states passed over are counted in `skipped` (diagnostics show it). So a
+publisher that cannot keep up (a slow machine, rates too high) never builds a backlog: what it
+publishes is at most one wake-up old. State topics are decimations of the 1 kHz stream: a
 topic at rate r is published on every k-th state, k = round(1000 / r), counted by message_id.
 Stamps are the time the loop received the state (time.time() in the real-time process).
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
@@ -29,6 +32,8 @@ from .status import LinkMonitor, StatusReader
 CYCLE = 0.001
 MONITOR_PERIOD = 0.2  # s between the link monitor's reads of the log ring
 BATCH = 200  # states taken from the ring at once
+KEEP_UP = 2  # due states published per topic and wake-up: the newest two (the second when the
+# wake-up came a little late: a publisher that keeps up must not drop one on every timer jitter)
 STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 
 
@@ -70,6 +75,7 @@ class StatePublisher:
         self._robot_mode: int | None = None
         self._errors_seen = False
         self.published = dict.fromkeys(self._last_id, 0)
+        self.skipped = dict.fromkeys(self._last_id, 0)  # due states not published (behind)
         self.on_joint_states = None  # (state, stamp) after each joint_states message: TF
         self._tail = 0  # the next ring record to read (start(), this thread, then close())
         self._stop = threading.Event()
@@ -125,18 +131,13 @@ class StatePublisher:
                 if not self._guard("diagnostics", self.diagnostics_cb):
                     return
             periods = self._periods()
-            records, self._tail, lost = self.rtp.read_log(self._tail, BATCH)
-            if self.recorder is not None and (len(records) or lost):
-                self.recorder.write_loop_records(records, lost)  # queued; never blocks
-            if len(records):
+            drained = self._drain(periods)
+            if drained is not None:
                 last_record = now
-                last_state = records["state"][-1].copy()
-                for rec in records:
-                    if not self._guard("publishing", self._publish, rec["state"],
-                                       float(rec["t_recv"]), periods, True):
+                due, last_state = drained
+                for topics, rec, t_recv in due:
+                    if not self._guard("publishing", self._publish, rec, t_recv, topics, True):
                         return
-                if len(records) == BATCH:
-                    continue
             elif now - last_record > STALE_AFTER and now > next_stale:
                 # No state: say so once a second on robot_state (its values are then stale, or
                 # zero when the controller never answered).
@@ -147,7 +148,8 @@ class StatePublisher:
                 if not self._guard("publishing", self._robot_state, None, last_state, stamp,
                                    False):
                     return
-            wait = CYCLE if periods else 0.01
+            # the next state is due a cycle after this wake-up: sleep what is left of it
+            wait = max(CYCLE - (time.monotonic() - now), 0.0002) if periods else 0.01
             wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
             self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
 
@@ -162,28 +164,72 @@ class StatePublisher:
                                          throttle_duration_sec=10.0)
         return True
 
-    def _publish(self, rec, t_recv: float, periods: dict[str, int], connected: bool) -> None:
-        """One state of the stream: the latched mode, error onset, and every topic now due."""
-        mid = int(rec["message_id"])
-        mode = int(rec["robot_mode"])
-        if mode != self._robot_mode:
-            self._robot_mode = mode
-            self.pub["robot_mode"].publish(String(data=wire.RobotMode(mode).name))
-        errors = bool(rec["errors"].any())
-        if errors and not self._errors_seen:
-            self.on_error_onset()
-        self._errors_seen = errors
-        stamp = None
-        state = None
-        for topic, k in periods.items():
-            last = self._last_id[topic]
-            if mid - last < k and mid >= last:
-                continue
-            # Keep the k-grid when a state was lost (else every loss lowers the rate).
-            late = mid - last - k
-            self._last_id[topic] = mid - late if 0 < late < k else mid
-            stamp = stamp or convert.stamp(t_recv)
-            state = state or wire.RobotState(rec, self.rtp.packing)
+    def _drain(self, periods: dict[str, int]) -> tuple[list, object] | None:
+        """Read every new record of the ring (all to the recorder); None if there was none.
+        Returns ([(topics, state, t_recv)] to publish, oldest first, the newest state): per
+        topic the newest KEEP_UP due states; the older due ones are counted as skipped. The
+        latched robot mode and the error onset see every state."""
+        keep: dict[int, tuple] = {}  # message_id -> (topics, chunk of states, index, t_recv)
+        chosen = {topic: [] for topic in periods}  # message_ids, oldest first
+        newest = None
+        while True:
+            records, self._tail, lost = self.rtp.read_log(self._tail, BATCH)
+            if self.recorder is not None and (len(records) or lost):
+                self.recorder.write_loop_records(records, lost)  # queued; never blocks
+            if not len(records):
+                break
+            states = records["state"]
+            newest = states[-1]
+            self._modes_and_errors(states)
+            mids = states["message_id"].tolist()
+            for topic, k in periods.items():
+                last, ids = self._last_id[topic], chosen[topic]
+                for i, mid in enumerate(mids):
+                    if mid - last < k and mid >= last:
+                        continue
+                    # Keep the k-grid when a state was lost (else every loss lowers the rate).
+                    late = mid - last - k
+                    last = mid - late if 0 < late < k else mid
+                    ids.append(mid)
+                    if mid not in keep:  # the chunk is a copy: a view of it stays valid
+                        keep[mid] = ([], states, i, records["t_recv"])
+                self._last_id[topic] = last
+                if len(ids) > KEEP_UP:
+                    self.skipped[topic] += len(ids) - KEEP_UP
+                    del ids[:-KEEP_UP]
+            if len(records) < BATCH:
+                break
+        if newest is None:
+            return None
+        for topic, ids in chosen.items():
+            for mid in ids:
+                keep[mid][0].append(topic)
+        out = [(topics, chunk[i], float(t[i])) for topics, chunk, i, t in
+               (keep[mid] for mid in sorted(keep)) if topics]
+        return out, newest.copy()
+
+    def _modes_and_errors(self, states) -> None:
+        """The latched robot_mode on every change, and the error onset, over a batch."""
+        modes = states["robot_mode"]
+        if self._robot_mode is None or (modes != self._robot_mode).any():  # rare: per state
+            for mode in modes.tolist():
+                if mode != self._robot_mode:
+                    self._robot_mode = mode
+                    self.pub["robot_mode"].publish(String(data=wire.RobotMode(mode).name))
+        errors = states["errors"].any(axis=1)
+        if errors.any() or self._errors_seen:
+            for e in errors.tolist():
+                if e and not self._errors_seen:
+                    self.on_error_onset()
+                self._errors_seen = e
+
+    def _publish(self, rec, t_recv: float, topics: list[str], connected: bool) -> None:
+        """One state on the topics it is due on."""
+        if not topics:
+            return
+        stamp = convert.stamp(t_recv)
+        state = wire.RobotState(rec, self.rtp.packing)
+        for topic in topics:
             getattr(self, "_" + topic)(state, rec, stamp, connected)
             self.published[topic] += 1
 
