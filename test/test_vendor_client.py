@@ -28,7 +28,7 @@ T = 2.0  # s per motion
 SEVEN = ("xMatePro3", "xMatePro7")
 SIX = ("xMate3", "xMate7")
 HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8)
-TIMEOUT_MARGIN = 0.0004  # s, vendor_client.VendorClient: the simulator's wake jitter
+TIMEOUT_MARGIN = 0.0005  # s, vendor_client.VendorClient: the simulator's wake jitter
 COUNTERS = ("stale_at_start", "resends_executed", "superseded", "missed")
 
 

@@ -25,6 +25,7 @@ from test_sim_support import RawClient
 from rci_driver import wire
 
 C = wire.Command
+_SPIN = 0.0003  # s before a receive timeout from which the client busy-polls (VendorClient._wait)
 FINISHED = object()  # what a callback returns to end the motion (the SDK's MotionFinished)
 MODES = {  # StartMove (controller, motion) -> what the state shows (motion generator, controller)
     (0, 1): (1, 0), (2, 1): (1, 2), (1, 2): (3, 1), (3, 2): (3, 3), (4, 0): (0, 4)}
@@ -73,9 +74,9 @@ class VendorClient(RawClient):
         controller jitter beyond that fires a timeout just before the state comes, and the
         resend and the answer then land in one controller cycle (a double step). On a real
         controller the jitter is microseconds; the simulator on a loaded VM wakes up to
-        ~0.5 ms late at times, so the tests use 0.8 ms, still far below the 2-8 ms stalls. (A
-        resend that comes late instead is harmless: that cycle is missed and the next runs the
-        newer of two, the same samples over the same cycles.)"""
+        ~0.5 ms late at times, so the tests use 0.5 ms, still far below the 2-8 ms stalls. (Much
+        more would put the resends near the end of the controller's cycle, where a late one
+        spills into the next: a cycle without a sample.)"""
         super().__init__(sim)
         # a plain socket's default buffer (212992 bytes): it holds the ~90-230 states that queue
         # during StartMove's sleep, the burst the vendor client answers first (rci-wire.md 6.7)
@@ -102,6 +103,20 @@ class VendorClient(RawClient):
         self.status(C.STOP_MOVE)
         self.ctrl = None
 
+    def _wait(self, due: float) -> bool:
+        """Whether a state came before `due`. Sleeps, then busy-polls the last 0.3 ms: a sleeping
+        thread on a loaded VM wakes up to ~0.5 ms late, and a resend that late would land in the
+        next controller cycle (a cycle without a sample: a velocity dip). The vendor's C++
+        client on a real-time kernel keeps its 1 ms to microseconds."""
+        udp = [self.udp]
+        rest = due - time.monotonic() - _SPIN
+        if rest > 0.0 and select.select(udp, [], [], rest)[0]:
+            return True
+        while time.monotonic() < due:
+            if select.select(udp, [], [], 0.0)[0]:
+                return True
+        return bool(select.select(udp, [], [], 0.0)[0])
+
     def control(self, callback, max_seconds: float = 60.0) -> RunStats:
         """Run `callback(state) -> output | FINISHED` until FINISHED; raises VendorError on an
         error bit. Output: n joint positions, a 4x4 pose or (pose, psi), n joint torques."""
@@ -112,14 +127,15 @@ class VendorClient(RawClient):
         last = self.state.copy()  # the state the modes showed in
         have_state = False
         deadline = time.monotonic() + max_seconds
-        udp = self.udp
         log = self.log = []  # (time sent, message_id, on a state) per command, for a post-mortem
+        arrivals = self.arrivals = []  # (time received, message_id) per state
         due = time.monotonic() + 0.001
         while time.monotonic() < deadline:
-            ready, _, _ = select.select([udp], [], [], max(0.0, due - time.monotonic()))
+            ready = self._wait(due)
             if ready:
                 s = self.recv_state(0.1)
                 due = time.monotonic() + 0.001 + self.timeout_margin
+                arrivals.append((time.perf_counter(), int(s["message_id"])))
                 last[...] = s
                 have_state = True
                 stats.states += 1

@@ -212,6 +212,13 @@ class SimRobot:
         arrived after this cycle's deadline (the loop woke late), so it belongs to the next."""
         c = self.counters
         c["commands_received"] += 1
+        if self._arrival and self.moving and self.checks.executed == 0 \
+                and len(data) == wire.COMMAND_SIZE \
+                and int.from_bytes(data[:8], "big") < self.last_sent_id:
+            # the vendor's start burst (~100 answers in one drain): skipped before decoding,
+            # so that the cycle stays short
+            c["stale_at_start"] += 1
+            return
         try:
             wire.decode_command(data, out=self._incoming)
         except wire.WireError:
