@@ -15,63 +15,64 @@ export RCI_DRIVER_LOOPBACK_ONLY := 1
 export AMENT_PREFIX_PATH := $(VENV_ABS)
 
 PIP := $(PY) -m pip --disable-pip-version-check
-MSGS_SOURCES := $(wildcard rci_msgs/msg/*.msg rci_msgs/srv/*.srv rci_msgs/action/*.action) \
-	rci_msgs/msg rci_msgs/srv rci_msgs/action \
-	rci_msgs/CMakeLists.txt rci_msgs/package.xml rci_msgs/pyproject.toml
-
-.PHONY: run test setup lint soak clean-venv
+.PHONY: run test test-fast setup lint soak clean-venv
 
 run: setup
 	$(PY) -m rci_driver.demo
 
+# The whole suite, no reruns: a test that fails once is a bug to fix, not to retry.
 test: setup
-	$(PY) -m pytest -q --reruns 2 --reruns-delay 1 -m "not slow" test
+	$(PY) -m pytest -q -p no:rerunfailures -m "not slow" test
+
+# The unit tier for the edit loop (no sockets, no processes; about a minute at most).
+test-fast: setup
+	$(PY) -m pytest -q -p no:rerunfailures -m "unit and not slow" test
 
 # Stamps in the venv make a no-op setup take well under a second; each step reruns only when
-# its inputs change.
-setup: $(VENV_ABS)/.stamp-package $(VENV_ABS)/.stamp-tf2_msgs $(VENV_ABS)/.stamp-control_msgs
+# its inputs change, prints how long it took, and the steps after the requirements run side by
+# side (a sub-make with -j3: the three interface packages and this package).
+STAMPS := $(addprefix $(VENV_ABS)/.stamp-,rci_msgs tf2_msgs control_msgs package)
+setup:
+	@$(MAKE) --no-print-directory -j3 $(STAMPS)
+
+# $(call timed,what,command): run command, then say how long `what` took
+timed = t0=$$(date +%s.%N); $(2) && echo "setup: $(1) $$(printf '%.1f' $$(echo "$$(date +%s.%N) - $$t0" | bc)) s"
 
 $(PY):
 	$(PYTHON) -m venv $(VENV_ABS)
 
 $(VENV_ABS)/.stamp-requirements: requirements.txt | $(PY)
-	$(PIP) install -q -r requirements.txt
+	@$(call timed,requirements,$(PIP) install -q -r requirements.txt)
 	touch $@
 
-# rci_msgs: an ament_cmake interface package built by scikit-build-core against the wheels.
-# The CMake build folder lives in the venv so that changing one interface rebuilds little.
-$(VENV_ABS)/.stamp-rci_msgs: $(VENV_ABS)/.stamp-requirements $(MSGS_SOURCES)
-	$(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/rci_msgs ./rci_msgs
+# The interface packages: ament_cmake packages built by scikit-build-core against the wheels,
+# only what rclpy loads (rci_msgs/cmake/from_wheels.cmake). The CMake build folders live in the
+# venv so that changing one interface rebuilds little.
+interface_sources = $(wildcard $(1)/msg/*.msg $(1)/srv/*.srv $(1)/action/*.action) $(1)/CMakeLists.txt \
+	$(1)/package.xml $(1)/pyproject.toml rci_msgs/cmake/from_wheels.cmake
+$(VENV_ABS)/.stamp-rci_msgs: $(VENV_ABS)/.stamp-requirements $(call interface_sources,rci_msgs)
+	@$(call timed,rci_msgs,$(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/rci_msgs ./rci_msgs)
 	touch $@
 
-# tf2_msgs (TFMessage, upstream fields): built only where the environment has none (the PyPI
-# wheels); a tf2_msgs of the system is used as it is. Ours (pip name ros-tf2-msgs-subset) is
-# rebuilt when its sources change.
-TF2_MSGS_SOURCES := $(wildcard interfaces/tf2_msgs/msg/*.msg) interfaces/tf2_msgs/CMakeLists.txt \
-	interfaces/tf2_msgs/package.xml interfaces/tf2_msgs/pyproject.toml
-$(VENV_ABS)/.stamp-tf2_msgs: $(VENV_ABS)/.stamp-requirements $(TF2_MSGS_SOURCES)
-	@if $(PY) -c "import tf2_msgs" 2>/dev/null && ! $(PIP) show -q ros-tf2-msgs-subset >/dev/null 2>&1; \
-	then echo "tf2_msgs: the system's is used"; \
-	else $(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/tf2_msgs ./interfaces/tf2_msgs; fi
-	touch $@
-
-# control_msgs (FollowJointTrajectory, JointTolerance, JointComponentTolerance; 5.8.0 fields):
-# built only where the environment has none (the PyPI wheels), like tf2_msgs above. Ours (pip
-# name ros-control-msgs-subset) is rebuilt when its sources change.
-CONTROL_MSGS_SOURCES := $(wildcard interfaces/control_msgs/msg/*.msg interfaces/control_msgs/action/*.action) \
-	interfaces/control_msgs/CMakeLists.txt interfaces/control_msgs/package.xml \
-	interfaces/control_msgs/pyproject.toml
-$(VENV_ABS)/.stamp-control_msgs: $(VENV_ABS)/.stamp-requirements $(CONTROL_MSGS_SOURCES)
-	@if $(PY) -c "import control_msgs" 2>/dev/null && ! $(PIP) show -q ros-control-msgs-subset >/dev/null 2>&1; \
-	then echo "control_msgs: the system's is used"; \
-	else $(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/control_msgs ./interfaces/control_msgs; fi
-	touch $@
+# The tf2_msgs (TFMessage) and control_msgs (FollowJointTrajectory, JointTolerance,
+# JointComponentTolerance; 5.8.0) subsets, upstream's fields so their type hashes are upstream's:
+# built only where the environment has none of its own (the PyPI wheels); a system package is
+# used as it is. Ours (pip name ros-<name>-subset) is rebuilt when its sources change.
+define subset_package
+$(VENV_ABS)/.stamp-$(1): $(VENV_ABS)/.stamp-requirements $(call interface_sources,interfaces/$(1))
+	@if $(PY) -c "import $(1)" 2>/dev/null && ! $(PIP) show -q ros-$(subst _,-,$(1))-subset >/dev/null 2>&1; \
+	then echo "$(1): the system's is used"; \
+	else $$(call timed,$(1),$(PIP) install -q --no-build-isolation -C build-dir=$(VENV_ABS)/build/$(1) ./interfaces/$(1)); fi
+	touch $$@
+endef
+$(eval $(call subset_package,tf2_msgs))
+$(eval $(call subset_package,control_msgs))
 
 # rci_driver itself, editable (code changes need no reinstall; entry points do). pip's editable
 # install skips data_files, so add the ament index entries by hand, as links into the source tree:
 # get_package_share_directory("rci_driver") then finds package.xml and config/.
-$(VENV_ABS)/.stamp-package: $(VENV_ABS)/.stamp-rci_msgs setup.py setup.cfg package.xml
-	$(PIP) install -q --no-deps -e .
+$(VENV_ABS)/.stamp-package: $(VENV_ABS)/.stamp-requirements setup.py setup.cfg package.xml
+	@$(call timed,rci_driver (editable),$(PIP) install -q --no-deps -e .)
 	mkdir -p $(VENV_ABS)/share/ament_index/resource_index/packages $(VENV_ABS)/share/rci_driver
 	ln -sfn $(CURDIR)/resource/rci_driver $(VENV_ABS)/share/ament_index/resource_index/packages/rci_driver
 	ln -sfn $(CURDIR)/package.xml $(VENV_ABS)/share/rci_driver/package.xml

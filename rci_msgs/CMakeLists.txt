@@ -6,29 +6,11 @@ project(rci_msgs)
 # Python environment. In the last case nothing is sourced, so find the wheels' prefix from Python
 # and point AMENT_PREFIX_PATH (read by the typesupport discovery at configure time) and
 # CMAKE_PREFIX_PATH at it. On a sourced install the prefix is already in both: nothing changes.
-find_package(Python3 REQUIRED COMPONENTS Interpreter)
-execute_process(
-  COMMAND "${Python3_EXECUTABLE}" -c
-    "import pathlib, rosidl_generator_py as m; print(pathlib.Path(m.__file__).resolve().parents[4])"
-  OUTPUT_VARIABLE _ros_prefix
-  OUTPUT_STRIP_TRAILING_WHITESPACE
-  RESULT_VARIABLE _ros_prefix_result
-  ERROR_QUIET)
-if(_ros_prefix_result EQUAL 0 AND EXISTS "${_ros_prefix}/share/ament_index")
-  set(_ament_prefix_path "$ENV{AMENT_PREFIX_PATH}")
-  string(REPLACE ":" ";" _ament_prefixes "${_ament_prefix_path}")
-  if(NOT _ros_prefix IN_LIST _ament_prefixes)
-    if(_ament_prefix_path STREQUAL "")
-      set(ENV{AMENT_PREFIX_PATH} "${_ros_prefix}")
-    else()
-      set(ENV{AMENT_PREFIX_PATH} "${_ament_prefix_path}:${_ros_prefix}")
-    endif()
-  endif()
-  list(APPEND CMAKE_PREFIX_PATH "${_ros_prefix}")
-endif()
+include("${CMAKE_CURRENT_SOURCE_DIR}/cmake/from_wheels.cmake")
+rci_use_ros_wheels()
 
 find_package(ament_cmake REQUIRED)
-find_package(rosidl_default_generators REQUIRED)
+rci_find_generators()
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(action_msgs REQUIRED)
@@ -67,17 +49,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   DEPENDENCIES std_msgs geometry_msgs action_msgs
 )
 
-# The ros wheels were built in a manylinux container: their exported *__rosidl_generator_py
-# targets list include directories under /opt/python/... that do not exist here, and CMake refuses
-# to generate with a missing imported include directory. Drop those entries (no-op elsewhere).
-get_property(_imported_targets DIRECTORY PROPERTY IMPORTED_TARGETS)
-foreach(_target IN LISTS _imported_targets)
-  get_target_property(_includes ${_target} INTERFACE_INCLUDE_DIRECTORIES)
-  if(_includes)
-    list(FILTER _includes EXCLUDE REGEX "^/opt/python/")
-    set_target_properties(${_target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_includes}")
-  endif()
-endforeach()
+rci_fix_wheel_include_dirs()
 
 ament_export_dependencies(rosidl_default_runtime)
 ament_package()

@@ -6,7 +6,10 @@ Set at import, before any test module imports rclpy, so in-process nodes get it 
 
 from __future__ import annotations
 
+import multiprocessing.process
 import os
+import socket
+import subprocess
 
 import pytest
 from helpers import ros_env
@@ -32,3 +35,19 @@ def client(sim):
     with realtime():
         yield c
     c.close()
+
+
+def _refuse(*_args, **_kw):
+    raise AssertionError("a unit test (pytest -m unit, `make test-fast`) opens no socket and "
+                         "starts no process: mark it otherwise or make it a unit test")
+
+
+@pytest.fixture(autouse=True)
+def _unit_tier_is_unit(request, monkeypatch):
+    """Tests marked `unit` run in the fast tier; this keeps them honest (no sockets, no
+    processes: deterministic and quick)."""
+    if request.node.get_closest_marker("unit") is None:
+        return
+    monkeypatch.setattr(socket.socket, "__init__", _refuse)
+    monkeypatch.setattr(subprocess.Popen, "__init__", _refuse)
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", _refuse)

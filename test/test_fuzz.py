@@ -74,6 +74,7 @@ def udp_socket(address: str) -> socket.socket:
 # In-process: mutated messages against the oracle
 
 
+@pytest.mark.unit
 @settings(max_examples=300, deadline=None)
 @given(rng=rngs, mutations=ops)
 def test_mutated_udp_packets_are_rejected_exactly_when_invalid(rng, mutations):
@@ -90,6 +91,7 @@ def test_mutated_udp_packets_are_rejected_exactly_when_invalid(rng, mutations):
             assert out.tobytes() == before  # a rejected packet leaves the caller's record alone
 
 
+@pytest.mark.unit
 @settings(max_examples=300, deadline=None)
 @given(rng=rngs, mutations=ops, reply=st.booleans())
 def test_mutated_tcp_frames_are_rejected_exactly_when_invalid(rng, mutations, reply):
@@ -102,6 +104,7 @@ def test_mutated_tcp_frames_are_rejected_exactly_when_invalid(rng, mutations, re
     check_decode(decode, data, frame_problem(data, reply))
 
 
+@pytest.mark.unit
 @settings(max_examples=200, deadline=None)
 @given(rng=rngs, n=st.integers(0, 6), mutations=st.one_of(st.just([]), ops),
        chunk=st.integers(1, 400))
@@ -113,6 +116,7 @@ def test_frame_reader_splits_mutated_streams_like_the_spec(rng, n, mutations, ch
     check_stream(stream, chunk)
 
 
+@pytest.mark.unit
 @settings(max_examples=150, deadline=None)
 @given(command=st.integers(-3, 30), command_id=st.one_of(st.integers(-2, 2**33), st.floats()),
        value=st.one_of(st.none(), st.text(max_size=3), st.floats(), st.integers(-300, 300),

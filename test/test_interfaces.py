@@ -19,6 +19,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from rci_driver import wire
 
+pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
+
 MSGS_SRC = REPO / "rci_msgs"
 KINDS = ("msg", "srv", "action")
 

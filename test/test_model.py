@@ -17,6 +17,8 @@ from rci_driver.model import (
 )
 from rci_driver.spec import MODELS, load_spec
 
+pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
+
 SEVEN = [m for m in MODELS if load_spec(m).n == 7]
 SIX = [m for m in MODELS if load_spec(m).n == 6]
 G = 9.81

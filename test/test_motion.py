@@ -16,6 +16,8 @@ import pytest
 from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, OnlineJointTarget
 from rci_driver.spec import MODELS, load_spec
 
+pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
+
 H = 0.001
 TOL = 1 + 1e-9  # finite differences of exact samples may touch a limit up to rounding
 

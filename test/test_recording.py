@@ -230,6 +230,7 @@ def test_service_calls_have_request_and_response(session):
     assert not second.success
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("slots", [range(7), [0, 1, 2, 3, 4, 5], [0, 1, 2, 4, 5, 6]])
 def test_loopcycle_bytes_are_rclpy_cdr(slots):
     """Every byte but the padding equals what rclpy serializes for the same message."""
@@ -251,6 +252,7 @@ def test_loopcycle_bytes_are_rclpy_cdr(slots):
     assert loopcycle.decode(msgs) is not None
 
 
+@pytest.mark.unit
 def test_cdr_size_is_exact():
     """serialize() cuts rmw's estimate to the real length (rosbags' own serializer agrees)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue

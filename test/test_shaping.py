@@ -28,6 +28,8 @@ from rci_driver.shaping import (
 from rci_driver.sim.limits import CommandChecks
 from rci_driver.spec import MODELS, load_spec
 
+pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
+
 H = 0.001
 OFF = ShapingConfig(cutoff_hz=1000.0)
 

@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from rci_driver import wire
 
+pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
+
 # rci-wire.md §4, offset and size of every RobotState field.
 STATE_TABLE = [
     ("message_id", 0, 8), ("q", 8, 56), ("q_c", 64, 56), ("dq_m", 120, 56), ("dq_c", 176, 56),

@@ -6,29 +6,11 @@ project(control_msgs)
 # Built only where the system has no control_msgs (the PyPI ros wheels): `pip install
 # --no-build-isolation ./interfaces/control_msgs`. COLCON_IGNORE keeps colcon on a full install away.
 # Self-configuring against the wheels exactly as rci_msgs/CMakeLists.txt (see there for why).
-find_package(Python3 REQUIRED COMPONENTS Interpreter)
-execute_process(
-  COMMAND "${Python3_EXECUTABLE}" -c
-    "import pathlib, rosidl_generator_py as m; print(pathlib.Path(m.__file__).resolve().parents[4])"
-  OUTPUT_VARIABLE _ros_prefix
-  OUTPUT_STRIP_TRAILING_WHITESPACE
-  RESULT_VARIABLE _ros_prefix_result
-  ERROR_QUIET)
-if(_ros_prefix_result EQUAL 0 AND EXISTS "${_ros_prefix}/share/ament_index")
-  set(_ament_prefix_path "$ENV{AMENT_PREFIX_PATH}")
-  string(REPLACE ":" ";" _ament_prefixes "${_ament_prefix_path}")
-  if(NOT _ros_prefix IN_LIST _ament_prefixes)
-    if(_ament_prefix_path STREQUAL "")
-      set(ENV{AMENT_PREFIX_PATH} "${_ros_prefix}")
-    else()
-      set(ENV{AMENT_PREFIX_PATH} "${_ament_prefix_path}:${_ros_prefix}")
-    endif()
-  endif()
-  list(APPEND CMAKE_PREFIX_PATH "${_ros_prefix}")
-endif()
+include("${CMAKE_CURRENT_SOURCE_DIR}/../../rci_msgs/cmake/from_wheels.cmake")
+rci_use_ros_wheels()
 
 find_package(ament_cmake REQUIRED)
-find_package(rosidl_default_generators REQUIRED)
+rci_find_generators()
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
@@ -41,15 +23,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   DEPENDENCIES builtin_interfaces std_msgs trajectory_msgs action_msgs
 )
 
-# The wheels' exported targets name include folders under /opt/python/ that do not exist here.
-get_property(_imported_targets DIRECTORY PROPERTY IMPORTED_TARGETS)
-foreach(_target IN LISTS _imported_targets)
-  get_target_property(_includes ${_target} INTERFACE_INCLUDE_DIRECTORIES)
-  if(_includes)
-    list(FILTER _includes EXCLUDE REGEX "^/opt/python/")
-    set_target_properties(${_target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_includes}")
-  endif()
-endforeach()
+rci_fix_wheel_include_dirs()
 
 ament_export_dependencies(rosidl_default_runtime)
 ament_package()
