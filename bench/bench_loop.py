@@ -119,6 +119,7 @@ def run_driver(robot: Robot, seconds: float, priority: int,
 
 
 TARGET_RATIO, TARGET_US, TARGET_SUCCESS, TARGET_RUN = 3.0, 200.0, 0.9995, 3
+SIM_ARGS: tuple[str, ...] = ()  # more simulator options (--sim-arg)
 
 
 def meets(resp: np.ndarray, fig: dict, echo_p999: float | None) -> bool:
@@ -146,7 +147,7 @@ def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
 
 def one_load(load: str, model: str, seconds: float, priority: int, spin) -> float:
     """Echo, then rci_driver, on one simulator; returns the ratio of their p99.9."""
-    with SimProcess(model, extra_args=("--motors-on",)) as sim, \
+    with SimProcess(model, extra_args=("--motors-on", *SIM_ARGS)) as sim, \
             Robot(sim.address, sim.port, local_address=sim.client_address,
                   local_port=sim.client_port, model=model) as robot:
         echo = None
@@ -164,10 +165,12 @@ def one_load(load: str, model: str, seconds: float, priority: int, spin) -> floa
     return p / echo
 
 
-def _arm(model: str, seconds: float, priority: int, barrier, out) -> None:
+def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=()) -> None:
     """One arm of the two-arm phase, in a process of its own (no shared GIL)."""
+    global SIM_ARGS
+    SIM_ARGS = tuple(sim_args)
     try:
-        with SimProcess(model, extra_args=("--motors-on",)) as sim, \
+        with SimProcess(model, extra_args=("--motors-on", *SIM_ARGS)) as sim, \
                 Robot(sim.address, sim.port, local_address=sim.client_address,
                       local_port=sim.client_port, model=model) as robot:
             res = {}
@@ -189,7 +192,8 @@ def two_arms(load: str, seconds: float, priority: int) -> float:
     ctx = mp.get_context("spawn")
     barrier, out = ctx.Barrier(2), ctx.Queue()
     models = ("xMatePro7", "xMate3")
-    procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out)) for m in models]
+    procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out, SIM_ARGS))
+             for m in models]
     steal0 = steal_s()
     for p in procs:
         p.start()
@@ -222,7 +226,11 @@ def main() -> None:
     ap.add_argument("--cpu", type=int, default=None, help="pin the clients to this CPU")
     ap.add_argument("--arms", type=int, default=1, choices=(1, 2),
                     help="2: two simulators and two loops at once (xMatePro7 and xMate3)")
+    ap.add_argument("--sim-arg", action="append", default=[],
+                    help="a simulator option, e.g. --sim-arg=--command-policy=first-per-id")
     args = ap.parse_args()
+    global SIM_ARGS
+    SIM_ARGS = tuple(args.sim_arg)
     loads = ["idle"] + (["hog"] if args.hog else [])
     spin = None if args.spin_us is None else args.spin_us * 1e-6
     if args.cpu is not None:
@@ -230,7 +238,8 @@ def main() -> None:
     print(f"{args.model if args.arms == 1 else 'xMatePro7 + xMate3 at once'}, {args.seconds:g} s "
           f"per run, client SCHED_FIFO {args.priority}, {os.cpu_count()} cores"
           f"{f', clients pinned to CPU {args.cpu}' if args.cpu is not None else ''}, load "
-          f"average {os.getloadavg()[0]:.2f}")
+          f"average {os.getloadavg()[0]:.2f}"
+          f"{', simulator ' + ' '.join(SIM_ARGS) if SIM_ARGS else ''}")
     ratios = {}
     for load in loads:
         h = hog() if load == "hog" else None
