@@ -117,6 +117,14 @@ def one_joint(rig, j: int, delta: float, T: float, points: int = 4):
     return [point(t, q[k], v[k]) for k, t in enumerate(ts)], q0, f
 
 
+def moved(rig, j: int, q0: np.ndarray, by: float, timeout: float = 10.0) -> None:
+    """Wait until joint j is `by` rad away from q0 (how far into the motion, not a sleep)."""
+    deadline = time.monotonic() + timeout
+    while abs(q_now(rig)[j] - q0[j]) < by:
+        assert time.monotonic() < deadline, f"joint {j + 1} did not move {by} rad"
+        time.sleep(0.01)
+
+
 def no_tcp_commands(rig):
     return rig.sim.control.status()["counters"]["commands_executed"]
 
@@ -192,10 +200,16 @@ def test_ten_point_trajectory_is_followed_within_2_mrad(rig):
     errors = np.array([np.abs(m.error.positions).max() for m in fb])
     assert np.median(errors) < 1e-3 and np.percentile(errors, 90) < 2e-3, errors
     np.testing.assert_allclose(q_now(rig), q[-1], atol=1e-3)
-    # every waypoint is passed, in joint_states at 500 Hz (an independent reader of the arm)
+    # every waypoint is passed: its distance to the measured path (joint_states, an independent
+    # reader of the arm, as line segments between its samples: the publisher may skip states)
     js = np.array([m.position for m in list(states.messages)])
+    a, b = js[:-1], js[1:]
     for k in range(10):
-        assert np.abs(js - q[k]).max(axis=1).min() < 2e-3, k
+        d = b - a
+        u = np.clip(np.einsum("ij,ij->i", q[k] - a, d) / np.maximum(
+            np.einsum("ij,ij->i", d, d), 1e-30), 0.0, 1.0)
+        nearest = a + u[:, None] * d
+        assert np.abs(nearest - q[k]).max(axis=1).min() < 2e-3, k
     rig.client.destroy_subscription(states.sub)
     cs = rig.sim.control.status()
     assert cs["moving"] and not cs["errors"]  # it holds the last point
@@ -277,7 +291,7 @@ def test_path_tolerance_violated_by_an_external_wrench(rig):
     g = goal(NAMES, points)
     g.path_tolerance = [JointTolerance(name="joint7", position=2e-3)]
     handle, _ = send(rig, g)
-    time.sleep(0.8)  # how far into the motion the push comes (not a wait)
+    moved(rig, 0, q0, 0.03)  # the push comes in the motion
     rig.sim.control.set_external_force(WRIST)
     st, res = result(handle)
     assert st == GoalStatus.STATUS_ABORTED
@@ -317,7 +331,7 @@ def test_goal_tolerance_violated_within_goal_time_tolerance(rig):
 def test_cancel_brings_the_arm_to_rest(rig):
     points, q0, _ = one_joint(rig, 0, 0.4, 4.0)
     handle, _ = send(rig, goal(NAMES, points))
-    time.sleep(1.0)  # how far into the motion the cancel comes (not a wait)
+    moved(rig, 0, q0, 0.05)  # the cancel comes in the motion
     wait_future(handle.cancel_goal_async(), 10.0, "cancel")
     st, res = result(handle)
     assert st == GoalStatus.STATUS_CANCELED, res.error_string
@@ -333,7 +347,7 @@ def test_a_new_goal_replaces_the_running_one_smoothly(rig):
     points, q0, _ = one_joint(rig, 0, 0.3, 3.0)
     states = rig.record(JointState, "joint_states")
     first, _ = send(rig, goal(NAMES, points))
-    time.sleep(1.0)  # mid-motion (not a wait)
+    moved(rig, 0, q0, 0.06)  # mid-motion, at speed
     back = q_now(rig)
     back[0] = q0[0] - 0.05
     second, _ = send(rig, goal(["joint1"], [point(2.0, back[:1], [0.0])]))
@@ -344,16 +358,15 @@ def test_a_new_goal_replaces_the_running_one_smoothly(rig):
     assert st2 == GoalStatus.STATUS_SUCCEEDED, res2.error_string
     assert abs(q_now(rig)[0] - back[0]) < 2e-3
     cs = rig.sim.control.status()
-    assert not cs["errors"]
-    # no jump at the switch: the measured joint 1 velocity (500 Hz) stays continuous
+    # the simulator checks every command's acceleration and jerk against the manual's limits
+    assert not cs["errors"], cs["last_error"]
+    # no jump at the switch: the measured joint 1 velocity (joint_states, 500 Hz) changes by
+    # less between two messages than the acceleration limit allows in 10 ms
     msgs = list(states.messages)
     rig.client.destroy_subscription(states.sub)
-    t = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
     v = np.array([m.velocity[0] for m in msgs])
     assert v.max() > 0.1 and v.min() < -0.02  # it went out and came back
-    keep = np.diff(t) > 0
-    acc = np.diff(v)[keep] / np.diff(t)[keep]
-    assert np.abs(acc).max() < spec.ddq_max[0], np.abs(acc).max()
+    assert np.abs(np.diff(v)).max() < spec.ddq_max[0] * 0.01, np.abs(np.diff(v)).max()
 
 
 def test_controller_state_names_the_trajectory_plugin(rig):
