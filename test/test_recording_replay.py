@@ -154,9 +154,10 @@ def test_ctrl_c_stops_cleanly(bag):
     assert "stopped" in err and "msgs" in err  # the progress line was drawn
 
 
-def record_control_run(folder, model: str):
+def record_control_run(folder, model: str, hiccups: dict | None = None):
     """A real session: the real-time process runs two move_joints against the simulator and
-    the ring is drained into a Recorder, as the node does."""
+    the ring is drained into a Recorder, as the node does. `hiccups`: the simulator's state
+    stalls during it (SimControl.set_hiccups)."""
     from rci_driver.node.status import StatusReader
     from rci_driver.robot import Robot
     from rci_driver.rtprocess import RealtimeProcess
@@ -171,6 +172,8 @@ def record_control_run(folder, model: str):
                               sim.client_port, priority=40)
         rtp.start()
         robot = Robot(sim.address, sim.port, model=model, state_source=StatusReader(rtp).state)
+        if hiccups:
+            sim.control.set_hiccups(**hiccups)
         tail = 0
         try:
             q0 = robot.read_state().q.copy()
@@ -224,6 +227,25 @@ def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     # a real comparison: the joints travelled far more than the tolerance
     moved = np.abs(np.diff(cycles["q"], axis=0)).sum()
     assert moved > 1.0
+
+
+@pytest.mark.slow  # open (issue 11, item 5): the replay trips bit 19 and ends 38 mrad off
+def test_into_sim_replays_a_session_with_state_stalls_within_the_tolerance(tmp_path):
+    """The state stream stalled 2-8 ms every ~300 ms while recording (states held and delivered
+    together: the loop sent nothing meanwhile, then answered the newest): the replay, on a clean
+    simulator, follows the recorded commands cycle by cycle and measures the same motion."""
+    from rci_driver.recording import bagread
+    from rci_driver.recording.intosim import segments
+
+    path, _ = record_control_run(tmp_path, "xMatePro7",
+                                 dict(every_ms=300, min_ms=2, max_ms=8, mode="burst", seed=4))
+    cycles = bagread.loop_cycles(path)
+    sent = cycles["command_sent"].astype(bool)
+    gaps = sum(int((~sent[g.start:g.stop]).sum()) for g in segments(cycles))
+    assert gaps >= 5  # the stalls left states the loop passed over inside the motions
+    result = replay_into_sim(path)
+    assert result.motions == 2 and not result.skipped and not result.errors, result.text()
+    assert result.max_error <= DEFAULT_TOLERANCE, result.text()
 
 
 def test_a_motion_with_unanswered_states_inside_is_one_segment():

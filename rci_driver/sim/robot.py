@@ -112,6 +112,7 @@ class SimRobot:
         self.cycle = 0
         self.message_id = 0  # id of the state being prepared / just sent
         self._stamp = 0  # time of the command being executed, in cycles (see _execute)
+        self._exec_cycle = 0  # the cycle the last command ran in
         self.hold_id = False  # set by the server while a state hiccup keeps the state back
         self.last_sent_id = -1
         self.last_executed_id = -1
@@ -126,6 +127,7 @@ class SimRobot:
         self._carry = wire.new_command()
         self._carry_id = -1
         self._has_carry = False
+        self._last_bytes = b""  # the last executed command (arrival: copies are duplicates)
         # motion bookkeeping
         self._motion_start_cycle = 0
         self._armed = False
@@ -247,8 +249,13 @@ class SimRobot:
             if cid < newest:
                 c["stale_at_start"] += 1
                 return
-        elif cid < self.last_executed_id:
-            c["stale_commands"] += 1  # older than one already run: reordered on the way
+        elif cid < self.last_executed_id or (cid != self.last_executed_id and cid < newest - 1):
+            # older than one already run (reordered on the way), or an answer that came too
+            # late (to a state before the last two); a resend repeats the id that ran last
+            c["stale_commands"] += 1
+            return
+        elif cid == self.last_executed_id and self._incoming.tobytes() == self._last_bytes:
+            c["duplicate_commands"] += 1  # a copy made on the way (a resend has a new sample)
             return
         if late:
             if self._has_carry:
@@ -263,6 +270,9 @@ class SimRobot:
         if self._has_candidate:
             if cid < self._cand_id:
                 c["stale_commands"] += 1
+                return
+            if cid == self._cand_id and self._incoming.tobytes() == self._candidate.tobytes():
+                c["duplicate_commands"] += 1  # a copy made on the way
                 return
             c["superseded"] += 1
         self._incoming, self._candidate = self._candidate, self._incoming
@@ -376,12 +386,23 @@ class SimRobot:
     def _execute(self, rec: np.ndarray, cid: int) -> None:
         first = self.checks.executed == 0
         if self._arrival:
-            if cid == self.last_executed_id and not first:
+            # the time of a command (docs/sim.md): a resend (the id again) takes the cycles that
+            # elapsed since the last command ran; an answer to a newer state the states that
+            # went out since, which is the client's time when the network or either side
+            # jitters, and the same as the cycles when nothing does
+            if first:
+                self._stamp = 0
+            elif cid == self.last_executed_id:
                 self.counters["resends_executed"] += 1
-            self._stamp = self.cycle  # the cycle it runs in (rci-wire.md 6.7)
+                self._stamp += self.cycle - self._exec_cycle
+            else:
+                self._stamp += cid - self.last_executed_id
+            self._exec_cycle = self.cycle
         else:
             self._stamp = cid  # the state it answers (the earlier rule)
         self.last_executed_id = cid
+        if self._arrival:
+            self._last_bytes = rec.tobytes()  # to tell a copy made on the way from a resend
         self.counters["commands_executed"] += 1
         self.checks.executed += 1
         if self.ctrl in (C.JOINT_POSITION, C.JOINT_IMPEDANCE):
