@@ -190,6 +190,9 @@ class TcpLink:
         self._close_locked()
 
 
+RECV_BUFFER = 1 << 21  # bytes asked for the state socket's receive buffer (UdpLink)
+
+
 class UdpStats(NamedTuple):
     received: int  # valid RobotStates from the controller
     rejected_sources: int  # datagrams from any other address (or port, if required), dropped
@@ -221,6 +224,10 @@ class UdpLink:
         self.source_port = self.controller_port if source_port is None else (source_port or None)
         self._dest = (self.controller_ip, self.controller_port)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Room for about a second of states (a datagram costs ~2.3 kB of buffer): a process
+        # stalled for longer than the default ~90 ms would lose states the recording must keep
+        # (the loop answers only the newest and records the others). Capped by net.core.rmem_max.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER)
         try:
             sock.bind((local_address, int(local_port)))
         except OSError as e:

@@ -304,7 +304,13 @@ class _Child:
                     self._set(connected=0)
                 if self.conn.poll():
                     self._handle(self.conn.recv())
-        self.udp.close()
+            # The end of the session: what is queued in the socket reached this PC, so it goes
+            # into the ring too; then stop listening at once (before the collector runs again).
+            while self.udp.recv_state(self._state, 0.0):
+                self._publish(self._state, None, -1)
+            self.udp.close()
+        for block in (self.ring, self.status, self.setpoint):  # the parent owns and unlinks them
+            block.close()
 
 
 def _child_main(cfg: dict, names: dict, conn) -> None:

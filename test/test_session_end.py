@@ -3,9 +3,10 @@ state the real-time child received is recorded, up to the moment it stopped list
 
 How "the last state the simulator sent to the node" is found: the simulator streams at 1 kHz
 whether anyone listens or not, so this test samples (time, message_id) from the simulator while
-it watches the node's UDP socket (/proc/net/udp); the id the simulator was at when that socket
-closed is the last one that could have reached the node. The bag's last /rci/loop cycle must be
-within 10 ms (10 states) of it, and the ids in between must be all there.
+it watches the node's UDP socket (/proc/net/udp). Every state the simulator had sent by the last
+moment the socket was seen open reached the node (a lower bound of what it received: this
+process may see the closing late, never early). The bag's last /rci/loop cycle must be within
+10 ms (10 states) of it, and the ids in between must be all there.
 """
 
 from __future__ import annotations
@@ -58,12 +59,12 @@ class StreamClock:
         self._stop.set()
         self._thread.join(5.0)
 
-    def id_at(self, t: float) -> int:
-        """An upper bound of the id the simulator had sent by time t: the first sample taken
-        wholly after t (its id can only be higher than the id at t)."""
-        after = [mid for t0, _t1, mid in self.samples if t0 >= t]
-        assert after, "no sample of the simulator after the child exited"
-        return after[0]
+    def id_before(self, t: float) -> int:
+        """A lower bound of the id the simulator had sent by time t: the last sample that was
+        complete by then."""
+        before = [mid for _t0, t1, mid in self.samples if t1 <= t]
+        assert before, "no sample of the simulator before the socket closed"
+        return before[-1]
 
 
 def end_of_session(tmp_path: Path, sig: int, moving: bool):
@@ -71,6 +72,7 @@ def end_of_session(tmp_path: Path, sig: int, moving: bool):
                         loss_threshold=200)
     rig.start()
     clock = None
+    t_open = 0.0
     try:
         local = ("127.0.0.1", rig.sim.client_port)  # where the node's real-time child listens
         assert udp_bound(*local)
@@ -89,14 +91,17 @@ def end_of_session(tmp_path: Path, sig: int, moving: bool):
         clock = StreamClock(rig.sim)
         rig.proc.send_signal(sig)
         deadline = time.monotonic() + 20.0
-        while udp_bound(*local):  # the child stops listening
-            assert time.monotonic() < deadline, "the node's UDP socket stayed open"
+        while True:  # the child stops listening; the socket was still open at t_open
+            t = time.monotonic()
+            if not udp_bound(*local):
+                break
+            t_open = t
+            assert t < deadline, "the node's UDP socket stayed open"
             time.sleep(0.0005)
-        t_exit = time.monotonic()
         assert rig.proc.wait(20) == 0, rig.output()
         time.sleep(0.05)  # a sample after the exit
         clock.close()
-        id_exit = clock.id_at(t_exit)
+        id_exit = clock.id_before(t_open)
     finally:
         if clock is not None:
             clock.close()
