@@ -328,9 +328,11 @@ class UdpLink:
             # A dropped datagram: go on, but not past the deadline (a flood must not stall us).
             if timeout <= 0:
                 continue
-            if deadline < 0:
-                deadline = time.monotonic() + timeout
-            elif time.monotonic() >= deadline:
+            now = time.monotonic()
+            if deadline < 0:  # as on the first empty receive above
+                deadline = now + timeout
+                spin_from = next_warm = deadline if spin_after is None else now + spin_after
+            elif now >= deadline:
                 return False
 
     def recv_latest(self, out: np.ndarray, timeout: float) -> bool:

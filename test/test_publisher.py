@@ -37,8 +37,11 @@ class Bag:
 
 @pytest.fixture
 def rig():
-    rclpy.init()
-    node = rclpy.create_node("publisher_under_test")
+    from rclpy.context import Context
+
+    ctx = Context()  # its own: other modules keep the default context initialised
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("publisher_under_test", context=ctx)
     rtp = RealtimeProcess("xMatePro7", "127.0.0.1", log_capacity=4096)
     onsets: list[int] = []
     rates = {"joint_states_rate": 1000.0, "robot_state_rate": 100.0, "wrench_rate": 0.0,
@@ -53,7 +56,7 @@ def rig():
     finally:
         rtp.close()
         node.destroy_node()
-        rclpy.shutdown()
+        rclpy.shutdown(context=ctx)
 
 
 def log_states(rtp, ids, mode=wire.RobotMode.IDLE, error_at=None) -> None:

@@ -431,6 +431,7 @@ class SimServer:
     def run(self) -> None:
         """The 1 kHz loop, until stop() or SIGTERM/SIGINT."""
         o = self.options
+        self.running = True  # before the handlers: a signal from now on must end the loop
         signal.signal(signal.SIGTERM, lambda *_: self.stop())
         signal.signal(signal.SIGINT, lambda *_: self.stop())
         status = rt.make_realtime(o.rt_priority) if o.rt_priority > 0 else None
@@ -448,7 +449,6 @@ class SimServer:
         gc.collect()
         gc.freeze()
         gc.disable()
-        self.running = True
         period = o.cycle_time
         robot, timing = self.robot, self.timing
         compute, latency = timing["compute"], timing["wake_latency"]
