@@ -49,6 +49,8 @@ SUBSCRIBER = textwrap.dedent("""
     end = time.monotonic() + 0.3  # anything extra would show up here
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
+    node.destroy_node()
+    rclpy.shutdown()  # a clean end: the parent waits for the exit
     print(json.dumps(got), flush=True)
 """)
 
