@@ -210,9 +210,11 @@ def test_hand_guiding_with_state_hiccups(model_sim):
 
 def test_first_per_id_trips_a_reflex_on_the_same_run():
     """Negative control: the same vendor run under the earlier rule (first command per id
-    wins, derivatives over ids) stops with a reflex at the first stall."""
+    wins, derivatives over ids) stops with a reflex at the first stall: a discontinuity when
+    the next id's derivative spans the stall, or instability when the dropped resends leave
+    more cycles without a command than the threshold allows (which one depends on the stall)."""
     with SimProcess("xMatePro7", rt_priority=80, command_policy="first-per-id") as sim:
-        with pytest.raises(VendorError, match="kCommand"):
+        with pytest.raises(VendorError, match="kCommand|kInstabilityDetection"):
             run_vendor(sim, "cartesian_line_down")
         st = sim.control.status()
         assert st["counters"]["duplicate_commands"] >= 1  # the resends were dropped
