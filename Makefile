@@ -18,7 +18,7 @@ PIP := $(PY) -m pip --disable-pip-version-check
 .PHONY: run test test-fast setup lint soak clean-venv
 
 run: setup
-	$(PY) -m rci_driver.demo
+	$(PY) -m rci_driver.tools.demo
 
 # The whole suite, no reruns: a test that fails once is a bug to fix, not to retry.
 test: setup

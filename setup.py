@@ -40,9 +40,9 @@ setup(
         "console_scripts": [
             "sim = rci_driver.sim.__main__:main",
             "driver = rci_driver.node.__main__:main",
-            "bringup = rci_driver.bringup:main",
-            "replay = rci_driver.recording.replay:main",
-            "report = rci_driver.recording.report:main",
+            "bringup = rci_driver.tools.bringup:main",
+            "replay = rci_driver.tools.replay:main",
+            "report = rci_driver.tools.report:main",
         ],
         # Real-time controller plugins, "name = module:Class" (see rci_driver/controllers/).
         # The built-in controllers are added here as they are written.

@@ -26,11 +26,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "test"))
 
-from rci_driver import control, wire  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
+from rci_driver.client.robot import Robot  # noqa: E402
+from rci_driver.controllers import run as control  # noqa: E402
 from rci_driver.errors import RciError  # noqa: E402
-from rci_driver.loop import LoopConfig, MotionFinished  # noqa: E402
-from rci_driver.robot import Robot  # noqa: E402
-from rci_driver.rt import gc_paused, make_normal, make_realtime  # noqa: E402
+from rci_driver.realtime.loop import LoopConfig, MotionFinished  # noqa: E402
+from rci_driver.scheduling import gc_paused, make_normal, make_realtime  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 

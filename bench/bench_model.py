@@ -1,4 +1,4 @@
-"""Timing of rci_driver.model calls from Python (the 1 kHz path uses fk / fk_and_jacobian).
+"""Timing of rci_driver.kinematics calls from Python (the 1 kHz path uses fk / fk_and_jacobian).
 
 Run: .venv/bin/python bench/bench_model.py [--quick]
 Prints p50 / p99 / p99.9 / max per call in microseconds next to the targets
@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from rci_driver.model import IKError, RobotModel
+from rci_driver.kinematics import IKError, RobotModel
 from rci_driver.spec import load_spec
 
 TARGETS_US = {"fk": 20.0, "fk_and_jacobian": 20.0, "jacobian": 20.0, "ik near seed": 1000.0}

@@ -34,8 +34,8 @@ from helpers import ros_env  # noqa: E402
 
 os.environ.update(ros_env())
 
-from rci_driver import control  # noqa: E402
-from rci_driver.robot import Robot  # noqa: E402
+from rci_driver.client.robot import Robot  # noqa: E402
+from rci_driver.controllers import run as control  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")

@@ -27,10 +27,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from helpers import ros_env  # noqa: E402
 
-from rci_driver import wire  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
+from rci_driver.realtime.rtprocess import LOG_DTYPE  # noqa: E402
 from rci_driver.recording import Recorder  # noqa: E402
 from rci_driver.recording.cdrsize import serialize  # noqa: E402
-from rci_driver.rtprocess import LOG_DTYPE  # noqa: E402
 
 MB = 1e6
 
@@ -101,10 +101,10 @@ def throughput(folder: Path) -> None:
 
 def session(folder: Path, seconds: float, model: str = "xMatePro7",
             joint_states: bool = True) -> None:
+    from rci_driver.client.robot import Robot
     from rci_driver.node.convert import RobotStateFiller
     from rci_driver.node.status import StatusReader
-    from rci_driver.robot import Robot
-    from rci_driver.rtprocess import RealtimeProcess
+    from rci_driver.realtime.rtprocess import RealtimeProcess
     from rci_driver.sim import SimProcess
     from rci_driver.spec import load_spec
     from rci_msgs.msg import RobotState

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_loop import hog, steal_s  # noqa: E402
 
-from rci_driver import wire  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 from rci_driver.spec import load_spec  # noqa: E402
 

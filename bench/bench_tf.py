@@ -28,9 +28,9 @@ os.environ.update(ros_env())
 import rclpy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from rci_driver import wire  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.description import urdf  # noqa: E402
-from rci_driver.model import RobotModel  # noqa: E402
+from rci_driver.kinematics import RobotModel  # noqa: E402
 from rci_driver.node import convert  # noqa: E402
 from rci_driver.node.tf_publisher import TfPublisher  # noqa: E402
 from rci_driver.spec import load_spec  # noqa: E402

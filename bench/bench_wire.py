@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 TARGET_US = 10.0
 

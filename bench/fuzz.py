@@ -38,7 +38,7 @@ from fuzz_support import (  # noqa: E402
 )
 from helpers import loopback_address  # noqa: E402
 
-from rci_driver import wire  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 HARMLESS = (wire.Command.GET_MOTOR_STATE, wire.Command.GET_SAFETY_STOP_STATE,

@@ -22,11 +22,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from bench_loop import steal_s  # noqa: E402
 
-from rci_driver import wire  # noqa: E402
-from rci_driver.control import loop_config_for  # noqa: E402
-from rci_driver.loop import CallbackController, MotionFinished, OutputKind, RealtimeLoop  # noqa: E402
-from rci_driver.robot import Robot  # noqa: E402
-from rci_driver.rt import gc_paused, make_normal, make_realtime  # noqa: E402
+from rci_driver import protocol as wire  # noqa: E402
+from rci_driver.client.robot import Robot  # noqa: E402
+from rci_driver.controllers.run import loop_config_for  # noqa: E402
+from rci_driver.realtime.loop import CallbackController, MotionFinished, OutputKind, RealtimeLoop  # noqa: E402
+from rci_driver.scheduling import gc_paused, make_normal, make_realtime  # noqa: E402
 from rci_driver.shaping import MODES  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 

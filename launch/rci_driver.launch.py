@@ -1,6 +1,6 @@
 """`ros2 launch rci_driver rci_driver.launch.py robot_ip:=192.168.0.160 namespace:=left ...`
 
-The same arguments as `ros2 run rci_driver bringup` (rci_driver/bringup.py, which does the
+The same arguments as `ros2 run rci_driver bringup` (rci_driver/tools/bringup.py, which does the
 work): one process with the driver node, robot_description, TF and the FollowJointTrajectory
 action; use_fake_hardware:=true starts the built-in simulator on loopback instead of a robot.
 """
@@ -11,7 +11,7 @@ from launch.actions import DeclareLaunchArgument, ExecuteProcess
 from launch.substitutions import LaunchConfiguration
 
 from launch import LaunchDescription
-from rci_driver.bringup import HELP, Args, text
+from rci_driver.tools.bringup import HELP, Args, text
 
 ARGUMENTS = [(name, getattr(Args, name)) for name in HELP]
 
@@ -19,7 +19,7 @@ ARGUMENTS = [(name, getattr(Args, name)) for name in HELP]
 def generate_launch_description() -> LaunchDescription:
     declared = [DeclareLaunchArgument(name, default_value=text(default),
                                       description=HELP[name]) for name, default in ARGUMENTS]
-    cmd = [sys.executable, "-m", "rci_driver.bringup"]
+    cmd = [sys.executable, "-m", "rci_driver.tools.bringup"]
     for name, _ in ARGUMENTS:
         cmd += [[f"{name}:=", LaunchConfiguration(name)]]
     return LaunchDescription([*declared, ExecuteProcess(cmd=cmd, output="screen",

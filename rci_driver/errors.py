@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 # The vendor's spelling where the plain CamelCase of the enum name differs from it.
 _TITLES = {wire.Command.SET_DO: "SetDO", wire.Command.GET_DI_STATE: "GetDIState"}

@@ -26,9 +26,9 @@ def ros_environment() -> dict[str, str]:
 
 @pytest.fixture
 def client(sim):
-    """A raw RCI client (test_sim_support.RawClient) on the module's `sim` fixture, with the
+    """A raw RCI client (sim_client.RawClient) on the module's `sim` fixture, with the
     simulator reset and powered, answering at SCHED_FIFO 40."""
-    from test_sim_support import RawClient, realtime
+    from sim_client import RawClient, realtime
 
     sim.control.reset(motors_on=True)
     c = RawClient(sim)

@@ -9,9 +9,9 @@ does not trip a test about something else; the bursts and delays are chosen arou
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
+from node_calls import status, switch, wait_for
 from node_harness import NodeUnderTest
 from std_srvs.srv import Trigger
-from test_node_control import status, switch, wait_for
 
 from rci_msgs import msg as M
 from rci_msgs import srv as S

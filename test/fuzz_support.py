@@ -14,7 +14,7 @@ import struct
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 KINDS = ("flip", "set", "truncate", "extend", "insert", "delete", "length", "command")
 Mutation = tuple[str, int, int]

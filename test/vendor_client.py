@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from test_sim_support import RawClient
+from sim_client import RawClient
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 C = wire.Command
 _SPIN = 0.0003  # s before a receive timeout from which the client busy-polls (VendorClient._wait)

@@ -2,6 +2,6 @@
 them (entry-point group `rci_driver.controllers`). No rclpy here: the real-time process imports
 these modules too."""
 
-from .base import CommandTopic, ControllerPlugin, ParameterSpec, TopicContext
+from rci_driver.controllers.base import CommandTopic, ControllerPlugin, ParameterSpec, TopicContext
 
 __all__ = ["CommandTopic", "ControllerPlugin", "ParameterSpec", "TopicContext"]

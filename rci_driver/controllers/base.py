@@ -22,9 +22,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rci_driver import validate, wire
+from rci_driver import protocol as wire
+from rci_driver.client import validate
 from rci_driver.errors import ArgumentError
-from rci_driver.loop import Controller, OutputKind
+from rci_driver.realtime.loop import Controller, OutputKind
 from rci_driver.spec import RobotSpec
 
 RUN_KEY = "_run_id"  # in params: the run id the node stamps on this run's setpoints
@@ -219,7 +220,7 @@ def from_joint_state(spec: RobotSpec, msg, joint_names: Sequence[str]) -> np.nda
 def pose_matrix(name: str, position, orientation) -> np.ndarray:
     """A geometry_msgs Pose (position, orientation) as a 4x4; the quaternion must be unit
     (within 1e-3) — a non-unit one is refused rather than silently normalised."""
-    from rci_driver.model import xyz_quat_to_pose
+    from rci_driver.kinematics import xyz_quat_to_pose
 
     xyz = np.array([position.x, position.y, position.z], dtype=float)
     quat = np.array([orientation.x, orientation.y, orientation.z, orientation.w], dtype=float)

@@ -10,10 +10,10 @@ desired wrench.
 
 from __future__ import annotations
 
-from rci_driver import validate, wire
-
-from .base import CommandTopic, ParameterSpec, TopicContext
-from .cartesian_pose import CartesianPose
+from rci_driver import protocol as wire
+from rci_driver.client import validate
+from rci_driver.controllers.base import CommandTopic, ParameterSpec, TopicContext
+from rci_driver.controllers.cartesian_pose import CartesianPose
 
 
 class CartesianImpedance(CartesianPose):

@@ -17,8 +17,15 @@ import numpy as np
 import pinocchio as pin
 from ruckig import Result
 
-from rci_driver import wire
-from rci_driver.loop import OutputKind
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import (
+    CommandTopic,
+    ControllerPlugin,
+    ParameterSpec,
+    TopicContext,
+    check_frame,
+    pose_matrix,
+)
 from rci_driver.motion import (
     DEFAULT_MARGIN,
     advance,
@@ -27,15 +34,7 @@ from rci_driver.motion import (
     make_ruckig,
     set_rest,
 )
-
-from .base import (
-    CommandTopic,
-    ControllerPlugin,
-    ParameterSpec,
-    TopicContext,
-    check_frame,
-    pose_matrix,
-)
+from rci_driver.realtime.loop import OutputKind
 
 
 class OnlineCartesianTarget:

@@ -6,9 +6,8 @@ StartDrag arguments (joint-space guiding is free only on the controller).
 
 from __future__ import annotations
 
-from rci_driver import wire
-
-from .base import ControllerPlugin, ParameterSpec
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import ControllerPlugin, ParameterSpec
 
 
 class HandGuiding(ControllerPlugin):

@@ -7,10 +7,15 @@ between two joint_impedance runs). Targets on `~/joint_impedance/command` (Float
 
 from __future__ import annotations
 
-from rci_driver import wire
-
-from .base import CommandTopic, ParameterSpec, TopicContext, from_joint_state, joint_positions
-from .joint_position import JointPosition
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import (
+    CommandTopic,
+    ParameterSpec,
+    TopicContext,
+    from_joint_state,
+    joint_positions,
+)
+from rci_driver.controllers.joint_position import JointPosition
 
 
 class JointImpedance(JointPosition):

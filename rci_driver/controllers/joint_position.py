@@ -13,12 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.errors import ArgumentError
-from rci_driver.loop import OutputKind
-from rci_driver.motion import OnlineJointTarget, cycles_of
-
-from .base import (
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import (
     CommandTopic,
     ControllerPlugin,
     ParameterSpec,
@@ -26,6 +22,9 @@ from .base import (
     from_joint_state,
     joint_positions,
 )
+from rci_driver.errors import ArgumentError
+from rci_driver.motion import OnlineJointTarget, cycles_of
+from rci_driver.realtime.loop import OutputKind
 
 MAX_TRAJECTORY_S = 600.0
 

@@ -11,10 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.loop import OutputKind
-
-from .base import CommandTopic, ControllerPlugin, ParameterSpec, TopicContext, joint_vector
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import (
+    CommandTopic,
+    ControllerPlugin,
+    ParameterSpec,
+    TopicContext,
+    joint_vector,
+)
+from rci_driver.realtime.loop import OutputKind
 
 
 class JointTorque(ControllerPlugin):

@@ -18,10 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.loop import OutputKind
-
-from .base import ControllerPlugin, ParameterSpec
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import ControllerPlugin, ParameterSpec
+from rci_driver.realtime.loop import OutputKind
 
 ORDER = 6  # coefficients per segment (quintic); lower orders leave the top ones zero
 

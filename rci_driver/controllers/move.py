@@ -12,11 +12,10 @@ import math
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.loop import MotionFinished, OutputKind
+from rci_driver import protocol as wire
+from rci_driver.controllers.base import ControllerPlugin
 from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, cycles_of
-
-from .base import ControllerPlugin
+from rci_driver.realtime.loop import MotionFinished, OutputKind
 
 
 class MoveJoints(ControllerPlugin):

@@ -12,7 +12,7 @@ import importlib
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
-from .base import ControllerPlugin
+from rci_driver.controllers.base import ControllerPlugin
 
 GROUP = "rci_driver.controllers"
 BUILTIN = {

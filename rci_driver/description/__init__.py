@@ -4,6 +4,6 @@
 as robot_description (rci_driver/node/description.py). See urdf.py for the frame layout.
 """
 
-from .urdf import FLANGE, TCP, frame_names, joint_names, load_geometry, urdf
+from rci_driver.description.urdf import FLANGE, TCP, frame_names, joint_names, load_geometry, urdf
 
 __all__ = ["FLANGE", "TCP", "frame_names", "joint_names", "load_geometry", "urdf"]

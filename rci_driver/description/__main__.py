@@ -6,10 +6,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from rci_driver.model import xyz_quat_to_pose
+from rci_driver.description.urdf import urdf
+from rci_driver.kinematics import xyz_quat_to_pose
 from rci_driver.spec import MODELS
-
-from .urdf import urdf
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,5 @@
-"""URDF of one xMate arm from its RobotSpec: the same kinematics and dynamics as rci_driver.model.
+"""URDF of one xMate arm from its RobotSpec: the same kinematics and dynamics as
+rci_driver.kinematics.
 
 Frames (p = prefix), exactly those of model.py's Pinocchio model:
 
@@ -28,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from rci_driver.model import dh_placement, pose_problem
+from rci_driver.kinematics import dh_placement, pose_problem
 from rci_driver.spec import RobotSpec, config_dir, load_spec
 
 FLANGE, TCP, BASE = "flange", "tcp", "base_link"

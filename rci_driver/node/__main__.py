@@ -20,11 +20,10 @@ from rclpy.signals import SignalHandlerOptions
 
 from rci_driver.controllers.registry import discover
 from rci_driver.errors import ArgumentError, RciError
+from rci_driver.node import params as P
+from rci_driver.node.description import PARAMETER as DESCRIPTION
+from rci_driver.node.recording_bridge import SessionLog
 from rci_driver.spec import load_spec
-
-from . import params as P
-from .description import PARAMETER as DESCRIPTION
-from .recording_bridge import SessionLog
 
 SPIN_TIMEOUT = 0.05  # s: how soon the spin loop sees a shutdown signal
 
@@ -128,7 +127,7 @@ def main(args=None) -> int:
     code = 0
     try:
         cfg, plugins, plugin_params = declare(node)
-        from .driver import Driver
+        from rci_driver.node.driver import Driver
 
         ref: list = []
         check, apply = on_set(node, plugins, ref)

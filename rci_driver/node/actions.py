@@ -16,20 +16,19 @@ import time
 import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 
-from rci_driver import validate
+from rci_driver.client import validate
 from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import ArgumentError, RciError
-from rci_driver.model import IKError
+from rci_driver.kinematics import IKError
 from rci_driver.motion import (
     CartesianMotionGenerator,
     JointMotionGenerator,
     cartesian_move_speed,
     joint_move_speed,
 )
+from rci_driver.node import convert
+from rci_driver.node.threads import offload
 from rci_msgs.action import MoveCartesian, MoveJoints
-
-from . import convert
-from .threads import offload
 
 FEEDBACK_PERIOD = 0.05
 JOINT_TOLERANCE = 2e-3  # rad: "reached"

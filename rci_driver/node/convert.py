@@ -13,7 +13,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 
 def doubles(a) -> array.array:

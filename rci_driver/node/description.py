@@ -17,8 +17,7 @@ from std_msgs.msg import String
 
 from rci_driver.description import urdf
 from rci_driver.description.urdf import check_prefix
-
-from .params import ConfigError
+from rci_driver.node.params import ConfigError
 
 PARAMETER = "robot_description"
 CHECK_PERIOD = 0.1  # s between looks at the tool and payload

@@ -16,27 +16,26 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from rci_driver import wire
+from rci_driver import protocol as wire
+from rci_driver.client.robot import Robot
 from rci_driver.errors import RciError
-from rci_driver.loop import LoopConfig, LoopPolicy
-from rci_driver.robot import Robot
-from rci_driver.rtprocess import RealtimeProcess
+from rci_driver.node import diagnostics
+from rci_driver.node.actions import Actions
+from rci_driver.node.commands import CommandRouter
+from rci_driver.node.description import DescriptionPublisher
+from rci_driver.node.manager import ControllerManager
+from rci_driver.node.params import RATES, ConfigError
+from rci_driver.node.publishers import StatePublisher
+from rci_driver.node.recording_bridge import SessionBag, SessionLog
+from rci_driver.node.services import Services
+from rci_driver.node.status import StatusReader
+from rci_driver.node.tf_publisher import TfPublisher
+from rci_driver.node.trajectory import TrajectoryServer
+from rci_driver.realtime.loop import LoopConfig, LoopPolicy
+from rci_driver.realtime.rtprocess import RealtimeProcess
 from rci_driver.shaping import ShapingConfig
 from rci_driver.spec import load_spec
 from rci_msgs.msg import ControllerState, IOState, LinkStatistics
-
-from . import diagnostics
-from .actions import Actions
-from .commands import CommandRouter
-from .description import DescriptionPublisher
-from .manager import ControllerManager
-from .params import RATES, ConfigError
-from .publishers import StatePublisher
-from .recording_bridge import SessionBag, SessionLog
-from .services import Services
-from .status import StatusReader
-from .tf_publisher import TfPublisher
-from .trajectory import TrajectoryServer
 
 LOG_CAPACITY = 16384  # cycles of the loop's log ring (16 s at 1 kHz)
 RECONNECT_FIRST, RECONNECT_MAX = 0.25, 4.0  # s between TCP connection attempts, doubling
@@ -147,7 +146,7 @@ class Driver:
         if c[a + "cartesian_impedance.apply"]:
             r.set_cartesian_impedance(c[a + "cartesian_impedance.stiffness"])
         if c[a + "tcp.apply"]:
-            from rci_driver.model import xyz_quat_to_pose
+            from rci_driver.kinematics import xyz_quat_to_pose
 
             T = xyz_quat_to_pose(c[a + "tcp.position"], c[a + "tcp.orientation"])
             r.set_coor(T)

@@ -20,13 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 from rci_driver.controllers.base import RUN_KEY, ControllerPlugin
 from rci_driver.controllers.registry import PluginInfo
 from rci_driver.errors import ArgumentError, RciError
-from rci_driver.rtprocess import JUST_ENDED
-
-from .status import StatusReader
+from rci_driver.node.status import StatusReader
+from rci_driver.realtime.rtprocess import JUST_ENDED
 
 RUNNING, STOPPED, FAILED = "running", "stopped", "failed"
 STOP_TIMEOUT = 10.0  # s for the loop to bring the arm to rest

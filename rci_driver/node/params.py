@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from rci_driver import validate
+from rci_driver.client import validate
 from rci_driver.controllers.base import ParameterSpec as P
 from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import ArgumentError

@@ -22,12 +22,11 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rci_driver import wire
+from rci_driver import protocol as wire
+from rci_driver.node import convert
+from rci_driver.node.status import LinkMonitor, StatusReader
 from rci_msgs.msg import LinkStatistics
 from rci_msgs.msg import RobotState as RobotStateMsg
-
-from . import convert
-from .status import LinkMonitor, StatusReader
 
 CYCLE = 0.001
 MONITOR_PERIOD = 0.2  # s between the link monitor's reads of the log ring

@@ -12,9 +12,12 @@ from __future__ import annotations
 import numpy as np
 from std_srvs.srv import Trigger
 
-from rci_driver import validate, wire
+from rci_driver import protocol as wire
+from rci_driver.client import validate
 from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import RciError
+from rci_driver.node.manager import Refused
+from rci_driver.node.threads import offload
 from rci_msgs.msg import ControllerInfo
 from rci_msgs.srv import (
     EnableVirtualGuide,
@@ -39,9 +42,6 @@ from rci_msgs.srv import (
     StartDrag,
     SwitchController,
 )
-
-from .manager import Refused
-from .threads import offload
 
 
 def respond(resp, fn):

@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.rtprocess import STATUS_DTYPE
+from rci_driver import protocol as wire
+from rci_driver.realtime.rtprocess import STATUS_DTYPE
 
 
 class StatusReader:

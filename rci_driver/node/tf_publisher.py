@@ -25,10 +25,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from tf2_msgs.msg import TFMessage
 
 from rci_driver.description import frame_names
-from rci_driver.model import dh_placement
+from rci_driver.kinematics import dh_placement
+from rci_driver.node import convert
 from rci_driver.recording import serialize
-
-from . import convert
 
 TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 TF_STATIC_QOS = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,

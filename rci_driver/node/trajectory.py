@@ -28,9 +28,8 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 
 from rci_driver.controllers.joint_trajectory import JointTrajectory, Spline
 from rci_driver.errors import RciError
-
-from .threads import offload
-from .trajectory_goal import (
+from rci_driver.node.threads import offload
+from rci_driver.node.trajectory_goal import (
     INVALID_GOAL,
     OLD_HEADER_TIMESTAMP,
     Goal,

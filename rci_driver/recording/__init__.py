@@ -4,9 +4,22 @@ recovery of a hard-killed session, replay (to ROS topics or into the simulator) 
 See docs/recording.md. `Recorder` is what the node uses.
 """
 
-from .bagmeta import QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR, profile_of, qos_profile, qos_yaml
-from .cdrsize import serialize
-from .writer import LOOP_TOPIC, PARAMETERS_TOPIC, ROBOT_MODEL_TOPIC, SERVICE_TOPIC, Recorder
+from rci_driver.recording.bagmeta import (
+           QOS_DEFAULT,
+           QOS_LATCHED,
+           QOS_SENSOR,
+           profile_of,
+           qos_profile,
+           qos_yaml,
+)
+from rci_driver.recording.cdrsize import serialize
+from rci_driver.recording.writer import (
+           LOOP_TOPIC,
+           PARAMETERS_TOPIC,
+           ROBOT_MODEL_TOPIC,
+           SERVICE_TOPIC,
+           Recorder,
+)
 
 __all__ = ["LOOP_TOPIC", "PARAMETERS_TOPIC", "QOS_DEFAULT", "QOS_LATCHED", "QOS_SENSOR",
            "ROBOT_MODEL_TOPIC", "SERVICE_TOPIC", "Recorder", "profile_of", "qos_profile",

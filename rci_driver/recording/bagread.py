@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from . import loopcycle
+from rci_driver.recording import loopcycle
 
 LOOP_TYPE = "rci_msgs/msg/LoopCycle"
 ROBOT_STATE_TYPE = "rci_msgs/msg/RobotState"
@@ -137,12 +137,12 @@ def messages(bag, msgtype: str) -> list[tuple[int, str, object]]:
 
 def recorded_model(bag) -> str | None:
     """The robot model the session recorded (/rci/robot_model, or metadata.yaml custom_data)."""
-    from .writer import ROBOT_MODEL_TOPIC
+    from rci_driver.recording.writer import ROBOT_MODEL_TOPIC
 
     for _t, doc in documents(bag, ROBOT_MODEL_TOPIC):
         if doc.get("model"):
             return str(doc["model"])
-    from . import bagmeta
+    from rci_driver.recording import bagmeta
 
     folder = Path(bag) if Path(bag).is_dir() else Path(bag).parent
     info = bagmeta.read_yaml(folder) or {}

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 
 TYPE = "rci_msgs/msg/LoopCycle"
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian

@@ -9,7 +9,7 @@
 Nothing here blocks its caller: every write goes into a bounded queue that a writer thread
 drains; a full queue drops the write and counts it (`dropped`, also stored in the bag at close).
 The writer finishes a chunk at least every `flush_interval` s (and fsyncs), so a process killed
-hard loses only its last chunk: `python -m rci_driver.recording.recover <bag>` reads the rest.
+hard loses only its last chunk: `python -m rci_driver.tools.recover <bag>` reads the rest.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from . import bagmeta, cdrsize, schema
-from .loopcycle import LoopCycleEncoder
+from rci_driver.recording import bagmeta, cdrsize, schema
+from rci_driver.recording.loopcycle import LoopCycleEncoder
 
 LOOP_TOPIC = "/rci/loop"
 SERVICE_TOPIC = "/rci/service_calls"

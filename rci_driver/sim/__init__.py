@@ -4,8 +4,8 @@
 loopback address; `SimControl` injects faults and reads what the controller saw (docs/sim.md).
 """
 
-from .control import SimControl, SimControlError
-from .options import SimOptions
-from .process import SimProcess
+from rci_driver.sim.control import SimControl, SimControlError
+from rci_driver.sim.options import SimOptions
+from rci_driver.sim.process import SimProcess
 
 __all__ = ["SimControl", "SimControlError", "SimOptions", "SimProcess"]

@@ -6,9 +6,14 @@ import argparse
 import math
 import sys
 
+from rci_driver.sim.options import (
+    COMMAND_POLICIES,
+    DEFAULT_ADDRESS,
+    DEFAULT_CLIENT,
+    DEFAULT_PORT,
+    SimOptions,
+)
 from rci_driver.spec import MODELS
-
-from .options import COMMAND_POLICIES, DEFAULT_ADDRESS, DEFAULT_CLIENT, DEFAULT_PORT, SimOptions
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -104,7 +109,9 @@ def options_from_args(argv: list[str] | None = None) -> SimOptions:
 def main(argv: list[str] | None = None) -> int:
     try:
         options = options_from_args(argv)
-        from .server import SimServer  # numpy, pinocchio: after the arguments are known good
+        from rci_driver.sim.server import (
+            SimServer,  # numpy, pinocchio: after the arguments are known good
+        )
 
         server = SimServer(options)
         server.open()

@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rci_driver import wire
-from rci_driver.wire import DigitalInput, DigitalOutput, SafetyStopState
+from rci_driver import protocol as wire
+from rci_driver.protocol import DigitalInput, DigitalOutput, SafetyStopState
 
 if TYPE_CHECKING:
-    from .server import SimServer
+    from rci_driver.sim.server import SimServer
 
 
 class SimControlError(RuntimeError):

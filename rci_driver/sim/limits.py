@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rci_driver.protocol import ERROR_NAMES, ErrorBit
 from rci_driver.spec import RobotSpec
-from rci_driver.wire import ERROR_NAMES, ErrorBit
 
 POSE_TOLERANCE = 1e-5  # as the vendor client (rci-wire.md section 2) and model.pose_problem
 _EYE3 = np.eye(3)

@@ -1,4 +1,5 @@
-"""The simulated arm: rigid-body dynamics (rci_driver.model, Pinocchio) under the controller's laws.
+"""The simulated arm: rigid-body dynamics (rci_driver.kinematics, Pinocchio) under the
+controller's laws.
 
 One step per 1 ms cycle, semi-implicit Euler (dq += h ddq; q += h dq). The impedance and torque
 laws treat their stiffness, damping and the joint friction implicitly ((M + h D + h^2 K) ddq = ...),
@@ -20,11 +21,10 @@ from enum import IntEnum
 import numpy as np
 import pinocchio as pin
 
-from rci_driver.model import RobotModel
+from rci_driver.kinematics import RobotModel
+from rci_driver.protocol import DragSpace, DragType, FcFrameType
+from rci_driver.sim.options import SimOptions
 from rci_driver.spec import RobotSpec
-from rci_driver.wire import DragSpace, DragType, FcFrameType
-
-from .options import SimOptions
 
 _DRAG_CORRECTION = 10.0  # 1/s: how fast guiding pulls the locked directions back to the hold pose
 _DLS_DAMPING = 1e-4  # damped least squares for guiding's Cartesian admittance

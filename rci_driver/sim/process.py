@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .control import SimControl
+from rci_driver.sim.control import SimControl
 
 _ROOT = Path(__file__).resolve().parents[2]  # the folder holding the rci_driver package
 

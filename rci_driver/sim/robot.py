@@ -16,11 +16,11 @@ import traceback
 import numpy as np
 import pinocchio as pin
 
-from rci_driver import validate, wire
+from rci_driver import protocol as wire
+from rci_driver.client import validate
 from rci_driver.errors import ArgumentError
-from rci_driver.model import IKError, RobotModel
-from rci_driver.spec import RobotSpec, load_spec
-from rci_driver.wire import (
+from rci_driver.kinematics import IKError, RobotModel
+from rci_driver.protocol import (
     Command,
     ControllerMode,
     DragSpace,
@@ -31,10 +31,10 @@ from rci_driver.wire import (
     SafetyStopState,
     StartMotionMode,
 )
-
-from .limits import CommandChecks, Violation, pose_problem_fast
-from .options import SimOptions, default_initial_q
-from .physics import Mode, Physics, lowpass_alpha
+from rci_driver.sim.limits import CommandChecks, Violation, pose_problem_fast
+from rci_driver.sim.options import SimOptions, default_initial_q
+from rci_driver.sim.physics import Mode, Physics, lowpass_alpha
+from rci_driver.spec import RobotSpec, load_spec
 
 C = ControllerMode
 # The vendor header's five combinations (robot.h: startMove); anything else is "invalid argument".

@@ -28,12 +28,12 @@ import time
 
 import numpy as np
 
-from rci_driver import rt, wire
-
-from .control import ControlHandler
-from .faults import Faults
-from .options import SimOptions
-from .robot import SimRobot
+from rci_driver import protocol as wire
+from rci_driver import scheduling as rt
+from rci_driver.sim.control import ControlHandler
+from rci_driver.sim.faults import Faults
+from rci_driver.sim.options import SimOptions
+from rci_driver.sim.robot import SimRobot
 
 _HIST_US = 5000  # timing histograms: 1 us bins up to 5 ms (+ overflow bin)
 _GC_EVERY = 1000  # cycles between young-generation collections (done only with slack left)

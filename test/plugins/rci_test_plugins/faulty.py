@@ -8,9 +8,9 @@ import time
 
 import numpy as np
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 from rci_driver.controllers.base import ControllerPlugin, ParameterSpec
-from rci_driver.loop import OutputKind
+from rci_driver.realtime.loop import OutputKind
 
 
 class _Faulty(ControllerPlugin):

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import math
 
-from rci_driver import wire
+from rci_driver import protocol as wire
 from rci_driver.controllers.base import ControllerPlugin, ParameterSpec
-from rci_driver.loop import OutputKind
+from rci_driver.realtime.loop import OutputKind
 
 
 class Sine(ControllerPlugin):

@@ -1,0 +1,387 @@
+"""The real-time loop and the motion helpers against the simulated controller, over loopback.
+
+Tolerances stated here are the ones the README quotes: move_j ends within 2e-3 rad of its goal
+(the servo's lag settles after the command stops), move_l within 1 mm and 5 mrad.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from rci_driver import protocol as wire
+from rci_driver.client.robot import Robot
+from rci_driver.controllers import run as control
+from rci_driver.controllers.move import MoveCartesian
+from rci_driver.errors import ArgumentError, ControlError
+from rci_driver.kinematics import RobotModel
+from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
+from rci_driver.realtime.loop import LoopConfig, LoopPolicy, MotionFinished, OutputKind
+from rci_driver.sim import SimProcess
+from rci_driver.spec import MODELS, load_spec
+
+SIM_ARGS = ("--motors-on",)  # the simulator runs SCHED_FIFO 80 as the robot would
+PRIO = 40  # below the simulator, as in the sim tests; timing is measured in bench/, not here
+CM = wire.ControllerMode
+MM = wire.StartMotionMode
+
+
+def connect(sim: SimProcess) -> Robot:
+    return Robot(sim.address, sim.port, local_address=sim.client_address,
+                 local_port=sim.client_port, model=sim.model)
+
+
+def wait_settled(robot: Robot, goal, tol: float, timeout: float = 2.0) -> np.ndarray:
+    deadline = time.monotonic() + timeout
+    while True:
+        q = robot.read_state().q.copy()
+        if np.max(np.abs(q - goal)) < tol or time.monotonic() > deadline:
+            return q
+        time.sleep(0.02)
+
+
+def errors(sim: SimProcess) -> list[str]:
+    return sim.control.status()["errors"]
+
+
+# The real controller's rule for which command runs is not published (rci-wire.md 6.7): the
+# client must work under both the simulator's policies, with the state stream stalling 2-8 ms
+# every few hundred ms (states held and delivered together, ids unchanged) so that the loop's
+# state timeouts happen in every test.
+HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8, mode="burst")
+
+
+@pytest.fixture(scope="module", params=["arrival", "first-per-id"])
+def sim(request):
+    with SimProcess("xMatePro7", extra_args=SIM_ARGS, command_policy=request.param) as s:
+        yield s
+
+
+@pytest.fixture
+def robot(sim):
+    sim.control.reset(motors_on=True)
+    sim.control.set_hiccups(**HICCUPS, seed=3)
+    r = connect(sim)
+    yield r
+    r.close()
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_move_j_all_models(model):
+    spec = load_spec(model)
+    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect(sim) as robot:
+        q0 = robot.read_state().q.copy()
+        goal = np.clip(q0 + 0.3 * np.sign(np.arange(spec.n) % 2 - 0.5), spec.q_min, spec.q_max)
+        control.move_j(robot, goal, speed_factor=0.5, priority=PRIO)
+        q = wait_settled(robot, goal, 2e-3)
+        np.testing.assert_allclose(q, goal, atol=2e-3)
+        assert errors(sim) == []
+        assert robot.read_state().robot_mode != wire.RobotMode.MOVE
+        assert robot.last_loop.stats.count > 100
+
+
+def test_big_step_is_shaped(sim, robot):
+    """A callback that jumps 1 rad at once is shaped into a smooth motion: no error bit."""
+    q0 = robot.read_state().q.copy()
+    goal = q0.copy()
+    goal[0] += 1.0
+    goal[3] = np.clip(goal[3] + 0.8, -2.0, 2.0)
+    n = [0]
+
+    def jump(state, dt):
+        n[0] += 1
+        return MotionFinished(goal) if n[0] > 1500 else goal
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, jump, priority=PRIO)
+    assert errors(sim) == []
+    np.testing.assert_allclose(wait_settled(robot, goal, 2e-3), goal, atol=2e-3)
+
+
+def test_unshaped_step_trips_the_simulator(sim, robot):
+    """The same step sent raw is what the robot would refuse (so the test above means something)."""
+    udp = robot.udp
+    state = wire.new_state()
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    udp.drain()
+    assert udp.recv_state(state, 0.1)
+    cmd = wire.new_command()
+    cmd["q_c"] = state["q"]
+    cmd["toolTobase_pos_c"] = state["toolTobase_pos_m"]
+    for k in range(30):  # hold still for a few cycles, then jump 0.05 rad in one cycle
+        if k == 20:
+            cmd["q_c"][0] += 0.05
+        cmd["message_id"] = state["message_id"]
+        udp.send_command(cmd)
+        udp.recv_state(state, 0.01)
+    time.sleep(0.05)
+    bits = errors(sim)
+    robot.stop_move()
+    assert "kCommandJointVelocityLimitsViolation" in bits
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_nan_refused_and_arm_held(sim, robot, bad):
+    q0 = robot.read_state().q.copy()
+
+    def poison(state, dt):
+        out = q0.copy()
+        out[2] = bad
+        return out
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    with pytest.raises(ControlError, match=r"q_target\[2\] is (nan|inf)"):
+        control.control(robot, poison, priority=PRIO)
+    assert robot.last_loop.stats.refused >= 1
+    assert errors(sim) == []
+    np.testing.assert_allclose(robot.read_state().q, q0, atol=2e-3)
+
+
+def test_callback_raises_brings_to_rest(sim, robot):
+    q0 = robot.read_state().q.copy()
+    goal = q0 + 0.4
+    t = [0]
+
+    def flaky(state, dt):
+        t[0] += 1
+        if t[0] == 300:
+            raise RuntimeError("user bug")
+        return goal
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    with pytest.raises(ControlError, match="user bug") as info:
+        control.control(robot, flaky, priority=PRIO)
+    assert isinstance(info.value.__cause__, RuntimeError)
+    assert len(info.value.log) == 50
+    assert errors(sim) == []
+    s = robot.read_state()
+    assert np.max(np.abs(s.dq_m)) < 0.05  # at rest, not frozen mid-step
+
+
+def test_hold_policy_keeps_running(sim, robot):
+    q0 = robot.read_state().q.copy()
+    t = [0]
+
+    def sometimes(state, dt):
+        t[0] += 1
+        if t[0] % 100 == 0:
+            raise ValueError("every 100th call")
+        return MotionFinished(q0) if t[0] > 600 else q0
+
+    cfg = LoopConfig(on_controller_error=LoopPolicy.HOLD)
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, sometimes, config=cfg, priority=PRIO)
+    assert robot.last_loop.stats.controller_errors == 6
+    assert errors(sim) == []
+
+
+def test_collision_raises_control_error(sim, robot):
+    q0 = robot.read_state().q.copy()
+    fired = threading.Timer(0.3, sim.control.set_external_force, args=([0, 0, -400, 0, 0, 0],))
+
+    def hold(state, dt):
+        return q0
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    fired.start()
+    try:
+        with pytest.raises(ControlError) as info:
+            control.control(robot, hold, priority=PRIO)
+    finally:
+        fired.join()
+        sim.control.clear_external_force()
+    assert "kCollision" in info.value.error_bits
+    assert "kCollision" in str(info.value)
+    assert info.value.log and info.value.log[-1][0].errors.any()
+
+
+def test_loss_burst_raises_instability(sim, robot):
+    q0 = robot.read_state().q.copy()
+    calls = [0]
+
+    def hold(state, dt):
+        calls[0] += 1
+        if calls[0] == 200:
+            sim.control.loss_burst(sim.loss_threshold + 10, direction="command")
+        return q0
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    with pytest.raises(ControlError) as info:
+        control.control(robot, hold, priority=PRIO)
+    assert info.value.error_bits == ["kInstabilityDetection"]
+
+
+def test_short_loss_burst_is_survived(sim, robot):
+    q0 = robot.read_state().q.copy()
+    calls = [0]
+
+    def hold(state, dt):
+        calls[0] += 1
+        if calls[0] == 200:
+            sim.control.loss_burst(sim.loss_threshold // 2, direction="command")
+        return MotionFinished(q0) if calls[0] > 800 else q0
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, hold, priority=PRIO)
+    assert errors(sim) == []
+
+
+def test_move_l_straight_line(sim, robot):
+    model = RobotModel(robot.spec)
+    s = robot.read_state()
+    start = s.toolTobase_pos_m.copy()
+    goal = start.copy()
+    goal[:3, 3] += [0.05, -0.04, 0.03]
+    seen = []
+    orig = MoveCartesian.update
+
+    def spy(self, state, dt):
+        seen.append(state.toolTobase_pos_m[:3, 3].copy())
+        return orig(self, state, dt)
+
+    MoveCartesian.update = spy
+    try:
+        control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
+    finally:
+        MoveCartesian.update = orig
+    time.sleep(0.3)
+    end = robot.read_state()
+    np.testing.assert_allclose(end.toolTobase_pos_m[:3, 3], goal[:3, 3], atol=1e-3)
+    np.testing.assert_allclose(model.pose_error(goal, end.toolTobase_pos_m)[3:], 0, atol=5e-3)
+    # The measured path stays near the straight line (the servo lags but does not wander).
+    p = np.array(seen)
+    d = goal[:3, 3] - start[:3, 3]
+    u = d / np.linalg.norm(d)
+    off = p - start[:3, 3]
+    dev = np.linalg.norm(off - np.outer(off @ u, u), axis=1)
+    assert dev.max() < 2e-3
+    assert errors(sim) == []
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_move_l_all_models(model):
+    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect(sim) as robot:
+        goal = robot.read_state().toolTobase_pos_m.copy()
+        goal[:3, 3] += [-0.04, 0.03, 0.05]
+        control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
+        time.sleep(0.3)
+        np.testing.assert_allclose(robot.read_state().toolTobase_pos_m[:3, 3], goal[:3, 3],
+                                   atol=1e-3)
+        assert errors(sim) == []
+
+
+def test_cartesian_impedance_reaches_goal_and_pushes(sim, robot):
+    """Equilibrium pose 3 cm away: the spring pulls the TCP there; a desired wrench shifts it."""
+    robot.set_cartesian_impedance(robot.spec.cartesian_impedance_max)
+    start = robot.read_state().toolTobase_pos_m.copy()
+    goal = start.copy()
+    goal[0, 3] += 0.03
+    gen = CartesianMotionGenerator(robot.spec, 0.3, goal)
+    positions = []
+
+    class Imp(control.Controller):
+        kind = OutputKind.CARTESIAN
+
+        def start(self, state):
+            gen.start(state.toolTobase_pos_m.copy())
+            self.n = 0
+
+        def update(self, state, dt):
+            pose, done = gen.step()
+            self.n += done
+            positions.append(state.toolTobase_pos_m[:3, 3].copy())
+            return MotionFinished(pose) if self.n > 800 else pose
+
+    robot.start_move(CM.CARTESIAN_IMPEDANCE, MM.CARTESIAN_POSITION)
+    control.run_controller(robot, Imp(), priority=PRIO)
+    assert errors(sim) == []
+    # a stiff Cartesian spring (3000 N/m), gravity compensated: within 5 mm of the equilibrium
+    assert abs(positions[-1][0] - goal[0, 3]) < 5e-3
+    assert abs(positions[-1][0] - start[0, 3]) > 0.02
+
+
+def test_joint_impedance_reaches_goal(sim, robot):
+    robot.set_joint_impedance(robot.spec.joint_impedance_max)
+    q0 = robot.read_state().q.copy()
+    goal = q0.copy()
+    goal[0] += 0.2
+    robot.start_move(CM.JOINT_IMPEDANCE, MM.JOINT_POSITION)
+    gen = JointMotionGenerator(robot.spec, 0.5, goal)
+
+    class Imp(control.Controller):
+        kind = OutputKind.JOINT
+
+        def start(self, state):
+            gen.start(state.q.copy())
+            self.n = 0
+
+        def update(self, state, dt):
+            q, done = gen.step()
+            self.n += done
+            return MotionFinished(q) if self.n > 500 else q
+
+    control.run_controller(robot, Imp(), priority=PRIO)
+    q = wait_settled(robot, goal, 5e-3)
+    assert abs(q[0] - goal[0]) < 5e-3  # stiff spring, gravity compensated: small error
+    assert errors(sim) == []
+
+
+def test_torque_mode_holds_with_zero_torque(sim, robot):
+    """Zero commanded torque on top of the robot's gravity compensation: the arm floats."""
+    q0 = robot.read_state().q.copy()
+    n = robot.spec.n
+    k = [0]
+
+    def zero(state, dt):
+        k[0] += 1
+        return MotionFinished(np.zeros(n)) if k[0] > 500 else np.zeros(n)
+
+    robot.start_move(CM.TORQUE, MM.IDLE)
+    control.control(robot, zero, priority=PRIO)
+    assert np.max(np.abs(robot.read_state().q - q0)) < 0.02
+    assert errors(sim) == []
+
+
+def test_torque_within_limits_is_accepted(sim, robot):
+    n = robot.spec.n
+    tau = np.zeros(n)
+    tau[0] = 2.0  # a small push on joint 1
+    k = [0]
+
+    def push(state, dt):
+        k[0] += 1
+        return MotionFinished(tau) if k[0] > 300 else tau
+
+    robot.start_move(CM.TORQUE, MM.IDLE)
+    control.control(robot, push, priority=PRIO)
+    assert errors(sim) == []
+
+
+def test_streamer_retargets_smoothly(sim, robot):
+    q0 = robot.read_state().q.copy()
+    a = q0.copy()
+    a[0] += 0.3
+    b = q0.copy()
+    b[0] -= 0.2
+    with control.JointStreamer(robot, speed_factor=0.6, priority=PRIO) as stream:
+        stream.set_target(a)
+        time.sleep(0.25)  # mid-motion
+        stream.set_target(b)
+        time.sleep(1.2)
+        assert stream.running
+    np.testing.assert_allclose(wait_settled(robot, b, 3e-3), b, atol=3e-3)
+    assert errors(sim) == []
+
+
+def test_streamer_refuses_bad_targets(sim, robot):
+    stream = control.JointStreamer(robot, priority=PRIO)
+    with pytest.raises(ArgumentError, match="has 3 values"):
+        stream.set_target([0, 0, 0])
+    bad = robot.read_state().q.copy()
+    bad[1] = math.radians(150)
+    with pytest.raises(ArgumentError, match=r"q\[1\]"):
+        stream.set_target(bad)

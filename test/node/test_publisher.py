@@ -1,0 +1,121 @@
+"""The node's state publisher never builds a backlog: when it falls behind the loop it publishes
+the newest state, counts the due states it passed over, and still hands every state to the
+recorder and sees every robot-mode change and error onset.
+
+A real RealtimeProcess's shared memory (its child is not started: the test writes the log ring
+as the child does) and a real rclpy node with the real publishers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from rci_driver import protocol as wire  # noqa: E402
+from rci_driver.node.publishers import StatePublisher  # noqa: E402
+from rci_driver.realtime.rtprocess import RealtimeProcess  # noqa: E402
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Bag:
+    """Collects what the publisher hands to the recorder."""
+
+    def __init__(self) -> None:
+        self.ids: list[int] = []
+        self.lost = 0
+
+    def write_loop_records(self, records, lost: int) -> None:
+        self.ids += records["state"]["message_id"].tolist()
+        self.lost += lost
+
+
+@pytest.fixture
+def rig():
+    from rclpy.context import Context
+
+    ctx = Context()  # its own: other modules keep the default context initialised
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("publisher_under_test", context=ctx)
+    rtp = RealtimeProcess("xMatePro7", "127.0.0.1", log_capacity=4096)
+    onsets: list[int] = []
+    rates = {"joint_states_rate": 1000.0, "robot_state_rate": 100.0, "wrench_rate": 0.0,
+             "tcp_pose_rate": 0.0}
+    frames = {"base": "base_link", "tcp": "tcp", "fc": "fc_frame"}
+    pub = StatePublisher(node, rtp, "xMatePro7", [f"joint{i}" for i in range(1, 8)], frames,
+                         rates, LATCHED, lambda: None, lambda: (True, 0, True),
+                         lambda: onsets.append(1))
+    pub.recorder = Bag()
+    try:
+        yield pub, rtp, onsets
+    finally:
+        rtp.close()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def log_states(rtp, ids, mode=wire.RobotMode.IDLE, error_at=None) -> None:
+    """Write states into the ring as the real-time child does."""
+    for mid in ids:
+        slot = rtp.ring.slot()
+        slot["t_recv"] = 1000.0 + mid * 1e-3
+        slot["response_ns"] = -1
+        slot["state"]["message_id"] = mid
+        slot["state"]["robot_mode"] = int(mode)
+        slot["state"]["errors"] = 0
+        if mid == error_at:
+            slot["state"]["errors"][wire.ErrorBit.COLLISION] = 1
+        rtp.ring.commit()
+
+
+def test_behind_it_publishes_the_newest_state_and_counts_the_skipped(rig):
+    pub, rtp, onsets = rig
+    periods = pub._periods()
+    assert periods == {"joint_states": 1, "robot_state": 10}
+    log_states(rtp, range(1, 31))
+    log_states(rtp, range(31, 301), wire.RobotMode.MOVE, error_at=150)  # 300 behind
+    due, newest = pub._drain(periods)
+    assert int(newest["message_id"]) == 300
+    # per topic the newest two due states, oldest first (robot_state's grid: 1, 11, ..., 291)
+    assert [(topics, int(rec["message_id"])) for topics, rec, _ in due] == [
+        (["robot_state"], 281), (["robot_state"], 291), (["joint_states"], 299),
+        (["joint_states"], 300)]
+    assert pub.skipped == {"joint_states": 298, "robot_state": 28, "wrench": 0, "tcp_pose": 0}
+    for topics, rec, t in due:
+        pub._publish(rec, t, topics, True)
+    assert pub.published["joint_states"] == 2 and pub.published["robot_state"] == 2
+    assert pub.recorder.ids == list(range(1, 301)) and pub.recorder.lost == 0  # every state
+    assert pub._robot_mode == wire.RobotMode.MOVE and onsets == [1]  # seen though not published
+    # caught up: the next state is published, nothing more is skipped
+    log_states(rtp, [301], wire.RobotMode.MOVE)
+    due, _ = pub._drain(periods)
+    assert [(t, int(rec["message_id"])) for t, rec, _ in due] == [
+        (["joint_states", "robot_state"], 301)]  # on robot_state's grid too
+    assert pub.skipped["joint_states"] == 298
+    assert pub._drain(periods) is None  # nothing new
+
+
+def test_the_skipped_count_reaches_the_diagnostics(rig):
+    from rci_driver.node import diagnostics
+    from rci_driver.realtime.rtprocess import STATUS_DTYPE
+
+    pub, rtp, _ = rig
+    log_states(rtp, range(1, 7))
+    pub._drain(pub._periods())
+    status = np.zeros((), STATUS_DTYPE)
+    status["connected"] = 1
+    rtp.status_shm.write(status)
+    inp = diagnostics.Inputs(status=pub.reader.read(), monitor=pub.monitor, realtime={},
+                             motor_power=True, safety_stop=0, controller="",
+                             controller_status="", controller_message="", dropped_commands=0,
+                             dropped_since_last=0, last_drop="", tcp_connected=True,
+                             tcp_requests=0, published=dict(pub.published),
+                             skipped=dict(pub.skipped))
+    link = next(s for s in diagnostics.diagnostics(inp) if s.name == "rci_driver: link")
+    values = {kv.key: kv.value for kv in link.values}
+    assert values["skipped joint_states"] == "4" and values["skipped robot_state"] == "0"

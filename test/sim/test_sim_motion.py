@@ -1,0 +1,519 @@
+"""Motions on the simulated controller: following, which commands run, limits and their bits.
+
+The test process answers states itself (sim_client.drive); trajectories are functions of
+the state's message_id, so an answer that comes late does not change what is checked.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from sim_client import RawClient, drive, error_bits, realtime
+
+from rci_driver import protocol as wire
+from rci_driver.sim import SimProcess
+
+C = wire.Command
+B = wire.ErrorBit
+
+
+def joint1(q0, x: float) -> np.ndarray:
+    return q0 + np.r_[x, np.zeros(len(q0) - 1)]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    # The test process is not real-time: a generous loss threshold (bit 19 has its own tests)
+    # and start tolerance (a first answer that comes a few ms late starts a ramp a little in).
+    with SimProcess("xMatePro7", loss_threshold=500,
+                    extra_args=["--start-tolerance", "0.2"]) as s:
+        yield s
+
+
+
+def start(client, ctrl: int, motion: int) -> np.ndarray:
+    assert client.status(C.START_MOVE, controller_mode=ctrl, motion_mode=motion) == 0
+    return client.wait_state(lambda s: s["robot_mode"] == wire.RobotMode.MOVE).copy()
+
+
+def bits_after(states) -> list[int]:
+    return error_bits(states[-1])
+
+
+
+# -- following --------------------------------------------------------------------------------
+
+
+def test_joint_position_is_followed_with_lag_then_converges(client, sim):
+    s0 = start(client, 0, 1)
+    q0 = client.q(s0)
+    goal = q0.copy()
+    goal[1] += 0.2
+    T = 0.5
+
+    def f(t):
+        x = min(t / T, 1.0)
+        return q0 + (goal - q0) * (1 - math.cos(math.pi * x)) / 2
+
+    states = drive(client, "joint", f, 1100)
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    q = np.array([client.q(s) for s in states])
+    q_c = np.array([client.packing.unpack(s["q_c"]) for s in states])
+    mid = len(states) // 4
+    assert 1e-5 < q_c[mid, 1] - q[mid, 1] < 0.02  # the measured joint lags the command
+    assert np.abs(q[-1] - goal).max() < 1e-3
+    assert np.abs(q_c[-1] - goal).max() < 1e-12
+    st = sim.control.status()
+    assert st["counters"]["commands_executed"] > len(states) // 2
+    assert states[-1]["control_command_success_rate"] > 0.5
+    assert client.status(C.STOP_MOVE) == 0
+    held = client.q(client.wait_state(lambda s: s["robot_mode"] == wire.RobotMode.IDLE))
+    time.sleep(0.2)
+    assert np.abs(client.q(client.fresh_state()) - held).max() < 1e-3  # holds after StopMove
+
+
+def test_cartesian_position_follows_the_pose(client):
+    s0 = start(client, 1, 2)
+    T0 = s0["toolTobase_pos_m"].reshape(4, 4).copy()
+
+    def f(t):
+        T = T0.copy()
+        T[2, 3] += 0.05 * (1 - math.cos(math.pi * min(t / 0.5, 1.0))) / 2
+        return T
+
+    states = drive(client, "cartesian", f, 900)
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    T = states[-1]["toolTobase_pos_m"].reshape(4, 4)
+    assert abs(T[2, 3] - (T0[2, 3] + 0.05)) < 1e-3
+    np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-3)
+    Tc = states[-1]["toolTobase_pos_c"].reshape(4, 4)
+    np.testing.assert_allclose(Tc, f(1.0), atol=1e-12)
+
+
+def test_torque_mode_zero_torque_floats_under_gravity_compensation(client):
+    s0 = start(client, 4, 0)
+    q0 = client.q(s0)
+    states = drive(client, "torque", lambda t: np.zeros(7), 300)
+    assert not bits_after(states)
+    assert np.abs(client.q(states[-1]) - q0).max() < 1e-6
+
+
+def test_joint_impedance_yields_to_a_push(client, sim):
+    k = np.array([300.0] * 4 + [100.0] * 3)
+    assert client.status(C.SET_JOINT_IMPEDANCE, stiffness=k) == 0
+    s0 = start(client, 2, 1)
+    q0 = client.q(s0)
+    sim.control.set_external_force([0, 0, -10, 0, 0, 0])  # 10 N down at the TCP
+    states = drive(client, "joint", lambda t: q0, 600)
+    sim.control.clear_external_force()
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    dz = states[-1]["toolTobase_pos_m"][11] - s0["toolTobase_pos_m"][11]
+    assert -0.2 < dz < -0.005  # soft: the TCP sinks
+    ext = states[-1]["tau_ext_in_base"]
+    np.testing.assert_allclose(ext, [0, 0, -10, 0, 0, 0], atol=0.2)
+
+
+def test_cartesian_impedance_pushes_with_the_desired_wrench(client):
+    assert client.status(C.SET_CARTESIAN_IMPEDANCE, stiffness=[500] * 3 + [50] * 3) == 0
+    assert client.status(C.SET_CART_IMP_DESIRED_TAU, wrench=[0, 0, 10, 0, 0, 0]) == 0
+    s0 = start(client, 3, 2)
+    T0 = s0["toolTobase_pos_m"].reshape(4, 4).copy()
+    states = drive(client, "cartesian", lambda t: T0, 800)
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    dz = states[-1]["toolTobase_pos_m"][11] - T0[2, 3]
+    assert dz == pytest.approx(10 / 500, abs=4e-3)  # free space: F = K dz
+
+
+# -- which commands run -------------------------------------------------------------------------
+
+
+def test_first_per_id_stale_duplicate_and_future_ids_are_ignored():
+    """The earlier rule (--command-policy first-per-id): only answers to the newest state or the
+    one before it run, each id once."""
+    with SimProcess("xMatePro7", loss_threshold=500, command_policy="first-per-id",
+                    extra_args=["--start-tolerance", "0.2"]) as sim:
+        sim.control.reset(motors_on=True)
+        client = RawClient(sim)
+        try:
+            with realtime():
+                _first_per_id_checks(client, sim)
+        finally:
+            client.close()
+
+
+def _first_per_id_checks(client, sim):
+    client.wait_state(lambda s: s["message_id"] > 100)  # room for the old ids below
+    s0 = start(client, 0, 1)
+    q0 = client.q(s0)
+    far = q0 + 0.3
+    client.flush()
+    s = client.recv_state()
+    newest = int(s["message_id"])
+    before = sim.control.status()["counters"]
+    for mid in (newest - 50, newest - 5, newest - 3, newest + 100_000):
+        client.send_command(client.joint_command(mid, far))  # would be a jump: must not run
+    time.sleep(0.05)
+    st = sim.control.status()
+    c = st["counters"]
+    assert c["stale_commands"] - before["stale_commands"] >= 3
+    assert c["future_commands"] - before["future_commands"] == 1
+    assert c["commands_executed"] == before["commands_executed"]
+    assert not st["errors"]
+    # a valid answer runs once; its copy is a duplicate; a copy 50 ms later is stale
+    for _ in range(10):  # the test process may be too slow for the first try on a busy machine
+        c = sim.control.status()["counters"]
+        s = client.fresh_state()
+        cmd = client.joint_command(int(s["message_id"]), q0)
+        client.send_command(cmd)
+        client.send_command(cmd)
+        time.sleep(0.05)
+        c2 = sim.control.status()["counters"]
+        if c2["commands_executed"] > c["commands_executed"]:
+            break
+    assert c2["commands_executed"] - c["commands_executed"] == 1
+    assert c2["duplicate_commands"] - c["duplicate_commands"] == 1
+    client.send_command(cmd)
+    time.sleep(0.05)
+    c3 = sim.control.status()["counters"]
+    assert c3["stale_commands"] - c2["stale_commands"] == 1
+
+
+def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
+    """rci-wire.md 6.7: at the start, answers to old states are skipped (stale at start) and
+    future ids ignored; once running, a resend with the same id and the next sample runs (a
+    resend executed), and of two commands in one cycle the newer runs (superseded)."""
+    assert sim.control.status()["command_policy"] == "arrival"
+    client.wait_state(lambda s: s["message_id"] > 100)  # room for the old ids below
+    s0 = start(client, 0, 1)
+    q0 = client.q(s0)
+    client.flush()
+    newest = int(client.recv_state()["message_id"])
+    for mid in (newest - 50, newest - 5, newest - 3, newest + 100_000):
+        client.send_command(client.joint_command(mid, q0 + 0.3))  # would be a jump: must not run
+    time.sleep(0.05)
+    st = sim.control.status()
+    c = st["counters"]
+    assert c["stale_at_start"] == 3 and c["future_commands"] == 1
+    assert c["commands_executed"] == 0 and not st["errors"]
+    # one fresh answer runs (the start), then a resend of its id carrying the next sample runs too
+    step = 1e-5
+    for _ in range(10):  # the test process may be too slow for the first try on a busy machine
+        s = client.fresh_state()
+        mid = int(s["message_id"])
+        client.send_command(client.joint_command(mid, q0))
+        time.sleep(0.01)
+        if sim.control.status()["counters"]["commands_executed"] == 1:
+            break
+    for k in range(1, 4):  # resends: same id, the next samples, about 1 ms apart
+        client.send_command(client.joint_command(mid, joint1(q0, k * step)))
+        time.sleep(0.001)
+    deadline = time.monotonic() + 2.0
+    while sim.control.status()["counters"]["commands_executed"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    st = sim.control.status()
+    c = st["counters"]
+    assert not st["errors"], st["last_error"]
+    assert c["resends_executed"] >= 1  # each cycle the newest arrival runs, whatever its id
+    assert c["resends_executed"] + c["superseded"] == 3
+    assert c["commands_executed"] == 1 + c["resends_executed"]
+    assert st["command_timing"]["resends_executed"] == c["resends_executed"]
+    # two answers in the same cycle: the newer runs, the older is superseded
+    before = c
+    s = client.fresh_state()
+    mid = int(s["message_id"])
+    client.send_command(client.joint_command(mid, joint1(q0, 4 * step)))
+    client.send_command(client.joint_command(mid, joint1(q0, 5 * step)))
+    time.sleep(0.05)
+    st = sim.control.status()
+    c = st["counters"]
+    assert not st["errors"], st["last_error"]
+    assert c["commands_executed"] - before["commands_executed"] >= 1
+    assert c["superseded"] > before["superseded"] or (
+        c["commands_executed"] - before["commands_executed"] == 2)
+    assert st["q_target"][0] == pytest.approx(q0[0] + 5 * step, abs=1e-9)
+    # an answer older than one that ran is a reordered datagram: never run
+    client.send_command(client.joint_command(mid - 2, q0 + 0.3))
+    time.sleep(0.05)
+    c2 = sim.control.status()["counters"]
+    assert c2["stale_commands"] == c["stale_commands"] + 1
+    assert c2["commands_executed"] == c["commands_executed"]
+
+
+def test_commands_outside_a_motion_are_not_executed(client, sim):
+    s = client.fresh_state()
+    client.send_command(client.joint_command(int(s["message_id"]), client.q(s) + 0.1))
+    time.sleep(0.05)
+    c = sim.control.status()["counters"]
+    assert c["idle_commands"] == 1 and c["commands_executed"] == 0
+
+
+def test_malformed_datagrams_are_counted(client, sim):
+    s = client.fresh_state()
+    good = client.joint_command(int(s["message_id"]), client.q(s))
+    raw = bytearray(wire.encode(good))
+    raw[192] = 7  # psi_valid must be 0/1
+    for data in (b"", b"x" * 10, bytes(raw), wire.encode(good) + b"\0", b"\0" * 1247):
+        client.udp.sendto(data, (sim.address, sim.port))
+    time.sleep(0.05)
+    c = sim.control.status()["counters"]
+    assert c["malformed_udp"] == 5
+    a = int(client.fresh_state()["message_id"])
+    assert int(client.recv_state()["message_id"]) == a + 1
+
+
+# -- limits: each violation sets its bit and stops the motion -----------------------------------
+
+
+def _violation(client, sim, kind, f, bit, ctrl_motion, cycles=400):
+    start(client, *ctrl_motion)
+    states = drive(client, kind, f, cycles)
+    bits = bits_after(states)
+    assert bit in bits, (wire.ERROR_NAMES[bit], wire.error_names(states[-1]["errors"]),
+                         sim.control.status()["last_error"])
+    s = states[-1]
+    assert s["robot_mode"] == wire.RobotMode.REFLEX
+    assert (s["motion_generator_mode"], s["controller_mode"]) == (0, 5)
+    st = sim.control.status()
+    assert st["last_error"]["bit"] == bit and not st["moving"]
+    # commands are ignored until AutomaticErrorRecovery
+    assert client.status(C.START_MOVE, controller_mode=ctrl_motion[0],
+                         motion_mode=ctrl_motion[1]) == 6
+    assert client.status(C.AUTOMATIC_ERROR_RECOVERY) == 0
+    s = client.wait_state(lambda s: not s["errors"].any())
+    assert s["robot_mode"] == wire.RobotMode.IDLE
+    return st
+
+
+def _q0(client):
+    return client.q(client.fresh_state())
+
+
+def test_bit7_commanded_joint_position_beyond_soft_limit(client, sim):
+    q0 = _q0(client)
+    up = client.spec.q_max.copy()
+    up[0] = q0[0] + 0.003
+    assert client.status(C.SET_JOINT_LIMIT, upper=up, lower=client.spec.q_min) == 0
+    _violation(client, sim, "joint", lambda t: joint1(q0, 0.3 * t),
+               B.COMMAND_JOINT_POSITION, (0, 1))
+
+
+def test_bit7_first_command_away_from_the_measured_position(client, sim):
+    q0 = _q0(client)
+    st = _violation(client, sim, "joint", lambda t: q0 + 0.3, B.COMMAND_JOINT_POSITION, (0, 1))
+    assert "first command" in st["last_error"]["detail"]
+
+
+def test_bit10_commanded_joint_velocity(client, sim):
+    q0 = _q0(client)
+    _violation(client, sim, "joint", lambda t: joint1(q0, 3.0 * t),
+               B.COMMAND_JOINT_VELOCITY, (0, 1))
+
+
+def test_bit12_commanded_joint_acceleration(client, sim):
+    q0 = _q0(client)
+    _violation(client, sim, "joint", lambda t: joint1(q0, 15.0 * t * t),
+               B.COMMAND_JOINT_ACCELERATION, (0, 1))
+
+
+def test_bit14_commanded_joint_jerk(client, sim):
+    q0 = _q0(client)
+    w = 600.0  # acceleration amplitude 12 < 15 rad/s^2, jerk amplitude 7200 > 5000 rad/s^3
+    a = 12.0 / w**2
+    _violation(client, sim, "joint",
+               lambda t: joint1(q0, a * math.sin(w * t)),
+               B.COMMAND_JOINT_JERK, (0, 1))
+
+
+def test_joint_limits_also_hold_in_joint_impedance(client, sim):
+    q0 = _q0(client)
+    _violation(client, sim, "joint", lambda t: joint1(q0, 3.0 * t),
+               B.COMMAND_JOINT_VELOCITY, (2, 1))
+
+
+def _pose0(client):
+    return client.fresh_state()["toolTobase_pos_m"].reshape(4, 4).copy()
+
+
+def _moved(T0, dx):
+    T = T0.copy()
+    T[0, 3] += dx
+    return T
+
+
+def test_bit11_commanded_cartesian_velocity(client, sim):
+    T0 = _pose0(client)
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 1.5 * t),
+               B.COMMAND_CARTESIAN_VELOCITY, (1, 2))
+
+
+def test_bit13_commanded_cartesian_acceleration(client, sim):
+    T0 = _pose0(client)
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 10.0 * t * t),
+               B.COMMAND_CARTESIAN_ACCELERATION, (3, 2))
+
+
+def test_bit13_commanded_cartesian_jerk(client, sim):
+    T0 = _pose0(client)
+    w = 1000.0  # acceleration amplitude 8 < 10 m/s^2, jerk amplitude 8000 > 5000 m/s^3
+    _violation(client, sim, "cartesian",
+               lambda t: _moved(T0, 8.0 / w**2 * math.sin(w * t)),
+               B.COMMAND_CARTESIAN_ACCELERATION, (1, 2))
+    assert "jerk" in sim.control.status()["last_error"]["detail"]
+
+
+def test_bit16_invalid_commanded_frame(client, sim):
+    T0 = _pose0(client)
+
+    def f(t):
+        T = T0.copy()
+        if t > 0.01:
+            T[:3, :3] *= 1.01  # no longer a rotation
+        return T
+
+    _violation(client, sim, "cartesian", f, B.INVALID_FRAME, (1, 2))
+
+
+def test_bit8_commanded_tcp_leaves_the_cartesian_box(client, sim):
+    T0 = _pose0(client)
+    assert client.status(C.SET_CARTESIAN_LIMIT, size=[0.02, 1, 1], frame=T0.ravel(),
+                         activation=1) == 0
+    _violation(client, sim, "cartesian", lambda t: _moved(T0, 0.3 * t),
+               B.COMMAND_CARTESIAN_POSITION, (1, 2))
+
+
+def test_bit9_commanded_elbow_angle(client, sim):
+    T0 = _pose0(client)
+    _violation(client, sim, "cartesian", lambda t: (T0, 4.0), B.COMMAND_ELBOW, (1, 2))
+
+
+def test_elbow_angle_is_honoured(client):
+    s0 = start(client, 1, 2)
+    T0 = s0["toolTobase_pos_m"].reshape(4, 4).copy()
+    psi0 = float(s0["psi_m"])
+    states = drive(client, "cartesian",
+                   lambda t: (T0, psi0 + 0.2 * (1 - math.cos(math.pi * min(t / 0.5, 1))) / 2), 800)
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    assert float(states[-1]["psi_m"]) == pytest.approx(psi0 + 0.2, abs=2e-3)
+    np.testing.assert_allclose(states[-1]["toolTobase_pos_m"].reshape(4, 4), T0, atol=1e-3)
+
+
+def test_bit18_commanded_torque_range(client, sim):
+    _violation(client, sim, "torque", lambda t: np.r_[0.0, 0, 0, 0, 0, 0, 40.0 if t > 0 else 0],
+               B.COMMAND_TORQUE_RANGE, (4, 0))
+
+
+def test_bit17_commanded_torque_rate(client, sim):
+    _violation(client, sim, "torque", lambda t: np.r_[2000.0 * t, np.zeros(6)],
+               B.COMMAND_TORQUE_RATE, (4, 0))
+
+
+def test_bit0_and_bit3_measured_position_and_velocity(client, sim):
+    q0 = _q0(client)
+    up = client.spec.q_max.copy()
+    up[6] = q0[6] + 0.05
+    assert client.status(C.SET_JOINT_LIMIT, upper=up, lower=client.spec.q_min) == 0
+    def ramp(top):  # the torque rate stays within the wrist's 1000 Nm/s
+        return lambda t: np.r_[np.zeros(6), min(400.0 * t, top)]
+
+    # 0.1 Nm against 0.3 Nm s/rad of friction: at most 0.33 rad/s, so the position limit first
+    _violation(client, sim, "torque", ramp(0.1), B.ACTUAL_JOINT_POSITION, (4, 0), cycles=1500)
+    assert client.status(C.SET_JOINT_LIMIT, upper=client.spec.q_max,
+                         lower=client.spec.q_min) == 0
+    _violation(client, sim, "torque", ramp(2.0), B.ACTUAL_JOINT_VELOCITY, (4, 0), cycles=3000)
+
+
+# -- loss --------------------------------------------------------------------------------------
+
+
+def test_bit19_after_too_many_missed_cycles():
+    with SimProcess("xMate3", loss_threshold=20, extra_args=["--arm-timeout", "0.5"]) as sim:
+        sim.control.set_motor_power(True)
+        client = RawClient(sim)
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                t0 = time.monotonic()
+                time.sleep(0.3)  # silence after StartMove is tolerated (not armed yet)
+                st = sim.control.status()
+                assert st["moving"] and not st["armed"] and not st["errors"]
+                drive(client, "joint", lambda t: q0, 100)
+                st = sim.control.status()
+                assert st["armed"] and st["moving"]
+                s = client.wait_state(lambda s: s["errors"].any(), timeout=2)  # now stop answering
+                assert error_bits(s) == [B.INSTABILITY]
+                assert time.monotonic() - t0 < 2.0
+                st = sim.control.status()
+                assert st["counters"]["longest_miss_run"] == 21
+                assert not st["moving"] and st["robot_mode"] == "REFLEX"
+                assert s["control_command_success_rate"] < 1.0
+            finally:
+                client.close()
+
+
+def test_silence_after_start_move_until_the_arm_timeout():
+    with SimProcess("xMatePro3", loss_threshold=20, extra_args=["--arm-timeout", "1.2"]) as sim:
+        sim.control.set_motor_power(True)
+        client = RawClient(sim)
+        with realtime():
+            try:
+                start(client, 0, 1)
+                time.sleep(1.0)  # the vendor client sleeps 1 s after StartMove
+                assert not sim.control.status()["errors"]
+                s = client.wait_state(lambda s: s["errors"].any(), timeout=2)
+                assert error_bits(s) == [B.INSTABILITY]
+            finally:
+                client.close()
+
+
+# -- the vendor client's start (rci-wire.md 6.2 and 6.7) --------------------------------------
+
+
+def _vendor_s_curve(q0, t):
+    """The acceleration phase of the vendor's joint S-curve example (speed 0.4: dq_max 0.4,
+    t1 = 0.6 s); valid for t <= t1."""
+    dq_max, t1 = 0.4, 0.6
+    assert t <= t1
+    d = dq_max * (t1 - 0.5 * t) * t**3 / t1**3
+    return q0 + np.r_[d, d, -d, d, d, d, d]
+
+
+def test_vendor_start_burst_of_queued_answers_is_ignored_then_the_motion_runs(client, sim):
+    """StartMove, one second of silence while states queue in the client's socket, then the
+    client answers the queued states in a burst (old ids) with its trajectory clock advancing 1 ms
+    per answer, then fresh states: the burst is stale, the motion starts where the clock is."""
+    client.udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 106496)  # the default 208 KiB
+    assert client.status(C.START_MOVE, controller_mode=0, motion_mode=1) == 0
+    time.sleep(1.0)
+    q0 = None
+    cmd = wire.new_command()
+    n_answers = 0
+    for _ in range(550):
+        s = client.recv_state(0.5)
+        if q0 is None:
+            q0 = client.q(s)
+        n_answers += 1
+        cmd["message_id"] = s["message_id"]
+        client.packing.pack(cmd["q_c"], _vendor_s_curve(q0, n_answers * 1e-3))
+        client.send_command(cmd)
+    st = sim.control.status()
+    assert not st["errors"], st["last_error"]
+    assert st["moving"] and st["counters"]["stale_at_start"] > 50
+    assert st["counters"]["commands_executed"] > 250
+    assert np.abs(np.array(st["q"]) - q0).max() > 0.01  # it moved
+
+
+def test_strict_start_refuses_a_start_with_velocity():
+    with SimProcess("xMatePro7", loss_threshold=500, extra_args=["--strict-start"]) as sim:
+        sim.control.set_motor_power(True)
+        client = RawClient(sim)
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                states = drive(client, "joint", lambda t: joint1(q0, 0.05 * (t + 0.001)), 100)
+                assert error_bits(states[-1]) == [B.COMMAND_JOINT_ACCELERATION]
+            finally:
+                client.close()
