@@ -1,4 +1,4 @@
-# xMatePro7: kinematics and limits from shared/spec/rci-manual.md (sections 4 and 5);
+# xMatePro7: kinematics and limits from the vendor RCI manual (its DH and joint-limit tables);
 # inertial parameters ESTIMATED (the manual gives none; public URDFs mark theirs as not correct).
 # Replace the `links` block with identified parameters to change the dynamic model; no code change needed.
 model: xMatePro7
@@ -18,7 +18,7 @@ limits:  # manual section 4
   dddq_max: [5000, 3500, 5000, 5000, 7500, 7500, 7500]   # rad/s^3
   tau_max: [85, 85, 85, 85, 36, 36, 36]     # Nm
   dtau_max: [1500, 1500, 1500, 1500, 1000, 1000, 1000]   # Nm/s
-setter_maxima:  # rci-wire.md section 6 item 8 (what the vendor client clamps to)
+setter_maxima:  # what the vendor's own client clamps setter arguments to
   collision_threshold: [75, 75, 60, 45, 30, 30, 20]   # Nm
   joint_impedance: [3000, 3000, 3000, 3000, 300, 300, 300]                # Nm/rad
   payload_mass: 7   # kg

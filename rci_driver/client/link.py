@@ -28,7 +28,8 @@ from rci_driver import protocol as wire
 from rci_driver.errors import CommandTimeout, NotConnected, ProtocolError, command_title
 
 HMI_HINT = ("check that RCI is enabled on the robot's HMI, that the PC address and RCI port "
-            "entered there match this client's, and the cable and addresses (rci-manual.md §6)")
+            "entered there match this client's, and that the cable and addresses let the robot "
+            "reach this PC")
 
 
 LOOPBACK_ONLY_ENV = "RCI_DRIVER_LOOPBACK_ONLY"

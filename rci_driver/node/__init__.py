@@ -1,4 +1,5 @@
-"""The ROS 2 node (the only package besides recording/ that imports rclpy).
+"""The ROS 2 node: the only layer that imports rclpy. It may import every layer below it
+(client, realtime, controllers, recording, ...) but not sim/ or tools/.
 
 __main__ (entry point, parameters) -> driver.Driver (connects; owns the parts) -> manager
 (controller transitions), publishers (state topics from a plain thread), services, actions,
