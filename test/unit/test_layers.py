@@ -54,7 +54,8 @@ def imports_of(path: Path, package_dir: Path = PACKAGE) -> list[tuple[int, str]]
 
 
 def modules() -> list[Path]:
-    return sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py" or p.parent != PACKAGE)
+    return sorted(p for p in PACKAGE.rglob("*.py")
+                  if p.name != "__init__.py" or p.parent != PACKAGE)
 
 
 def test_every_module_is_in_a_known_layer():
@@ -94,3 +95,20 @@ def test_the_checker_sees_a_violation(tmp_path):
     found = [m for _, m in imports_of(probe, tmp_path / "rci_driver")]
     assert found == ["rci_driver.node", "rci_driver.client", "rci_driver.sim"]
     assert all(rank(layer_of(m)) > rank("protocol") for m in found)
+
+
+def test_the_readme_layout_lists_every_layer_in_order():
+    """README.md's Layout is the map a newcomer reads: every folder and bottom module, in the
+    order the import rule uses, and nothing that is not there."""
+    readme = (PACKAGE.parent / "README.md").read_text()
+    layout = readme[readme.index("## Layout"):]
+    layout = layout[:layout.index("\n## ")]
+    listed = [line.split()[0].rstrip("/") for line in layout.splitlines()
+              if line.startswith("  ") and line.split()[0].endswith("/")]
+    assert listed == list(LAYERS), listed
+    bottom_line = next(line for line in layout.splitlines() if line.strip().startswith("errors.py"))
+    assert bottom_line.split() == [f"{m}.py" for m in BOTTOM]
+    folders = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists())
+    assert folders == sorted(LAYERS)
+    flat = sorted(p.stem for p in PACKAGE.glob("*.py") if p.name != "__init__.py")
+    assert set(flat) <= set(BOTTOM), f"flat modules outside the bottom: {set(flat) - set(BOTTOM)}"
