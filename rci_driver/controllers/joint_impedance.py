@@ -12,8 +12,6 @@ from rci_driver.controllers.base import (
     CommandTopic,
     ParameterSpec,
     TopicContext,
-    from_joint_state,
-    joint_positions,
 )
 from rci_driver.controllers.joint_position import JointPosition
 
@@ -36,15 +34,4 @@ class JointImpedance(JointPosition):
 
     @classmethod
     def command_topics(cls, ctx: TopicContext) -> list[CommandTopic]:
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        spec = ctx.spec
-        return [
-            CommandTopic(Float64MultiArray, f"~/{cls.name}/command",
-                         lambda m: joint_positions(spec, "data", m.data),
-                         description="n joint positions (equilibrium), rad"),
-            CommandTopic(JointState, f"~/{cls.name}/joint_state",
-                         lambda m: from_joint_state(spec, m, ctx.joint_names),
-                         description="joint positions by name, rad"),
-        ]
+        return cls.target_topics(ctx, "joint positions (equilibrium)")

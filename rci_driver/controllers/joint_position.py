@@ -94,21 +94,30 @@ class JointPosition(ControllerPlugin):
         return self.target.step(cycles_of(dt, self.spec.cycle_time))
 
     @classmethod
-    def command_topics(cls, ctx: TopicContext) -> list[CommandTopic]:
+    def target_topics(cls, ctx: TopicContext, what: str) -> list[CommandTopic]:
+        """The two ways to send one joint target (`what`: what the positions are), shared by the
+        joint-target controllers."""
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
-        from trajectory_msgs.msg import JointTrajectory
 
-        spec, rate = ctx.spec, ctx.params.get("trajectory_rate", 100.0)
-        base = f"~/{cls.name}"
+        spec, base = ctx.spec, f"~/{cls.name}"
         return [
             CommandTopic(Float64MultiArray, f"{base}/command",
                          lambda m: joint_positions(spec, "data", m.data),
-                         description="n joint positions, rad"),
+                         description=f"n {what}, rad"),
             CommandTopic(JointState, f"{base}/joint_state",
                          lambda m: from_joint_state(spec, m, ctx.joint_names),
-                         description="joint positions by name, rad"),
-            CommandTopic(JointTrajectory, f"{base}/trajectory",
+                         description=f"{what} by name, rad"),
+        ]
+
+    @classmethod
+    def command_topics(cls, ctx: TopicContext) -> list[CommandTopic]:
+        from trajectory_msgs.msg import JointTrajectory
+
+        rate = ctx.params.get("trajectory_rate", 100.0)
+        return [
+            *cls.target_topics(ctx, "joint positions"),
+            CommandTopic(JointTrajectory, f"~/{cls.name}/trajectory",
                          lambda m: sample_trajectory(ctx, m, rate),
                          description="a joint path in time, sampled into targets"),
         ]
