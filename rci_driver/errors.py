@@ -8,17 +8,7 @@ the arm, not the code.
 from __future__ import annotations
 
 from collections.abc import Sequence
-
-from rci_driver import protocol as wire
-
-# The vendor's spelling where the plain CamelCase of the enum name differs from it.
-_TITLES = {wire.Command.SET_DO: "SetDO", wire.Command.GET_DI_STATE: "GetDIState"}
-
-
-def command_title(command: wire.Command) -> str:
-    """SET_MOTOR_POWER -> 'SetMotorPower' (the vendor's name of the command)."""
-    command = wire.Command(command)
-    return _TITLES.get(command) or "".join(w.capitalize() for w in command.name.split("_"))
+from enum import IntEnum
 
 
 class RciError(Exception):
@@ -45,14 +35,19 @@ class ArgumentError(RciError, ValueError):
 
 
 class CommandRejected(RciError):
-    """The controller answered a command with a failure status."""
+    """The controller answered a command with a failure status.
 
-    def __init__(self, command: wire.Command, status: int, text: str | None = None) -> None:
-        self.command = wire.Command(command)
+    `command` is the protocol's Command, `title` its vendor name ('StartMove') and `text` what
+    the status means: the protocol layer knows both (protocol.command_title, status_text), this
+    bottom module does not.
+    """
+
+    def __init__(self, command: IntEnum, status: int, title: str, text: str) -> None:
+        self.command = command
         self.status = int(status)
-        self.text = text if text is not None else wire.status_text(self.command, self.status)
-        title = command_title(self.command)
-        super().__init__(f"{title} rejected: {self.text} (status {self.status})")
+        self.title = title
+        self.text = text
+        super().__init__(f"{title} rejected: {text} (status {self.status})")
 
 
 class CommandTimeout(RciError):
@@ -71,7 +66,7 @@ class ProtocolError(RciError):
 class ControlError(RciError):
     """Real-time control stopped: the controller reported error bits (or the loop gave up).
 
-    `error_bits` are the names of the set bits (wire.ERROR_NAMES); `log` holds the last states
+    `error_bits` are the vendor's names of the set bits; `log` holds the last states
     and commands before the error (the real-time loop fills it, up to 50 of each), for post-mortem.
     """
 

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from rci_driver import protocol as wire
-from rci_driver.errors import CommandTimeout, NotConnected, ProtocolError, command_title
+from rci_driver.errors import CommandTimeout, NotConnected, ProtocolError
 
 HMI_HINT = ("check that RCI is enabled on the robot's HMI, that the PC address and RCI port "
             "entered there match this client's, and that the cable and addresses let the robot "
@@ -118,7 +118,7 @@ class TcpLink:
             self._command_id = (self._command_id + 1) & 0xFFFFFFFF
             cid = self._command_id
             data = wire.encode_request(command, cid, **fields)
-            name = command_title(command)
+            name = wire.command_title(command)
             deadline = time.monotonic() + self.timeout
             try:
                 sock.settimeout(self.timeout)
@@ -173,8 +173,8 @@ class TcpLink:
         if frame.command != command:
             self._close_locked()
             raise ProtocolError(f"reply with command_id {cid} from {self.where} is for "
-                                f"{command_title(frame.command)}, expected "
-                                f"{command_title(command)}; connection closed")
+                                f"{wire.command_title(frame.command)}, expected "
+                                f"{wire.command_title(command)}; connection closed")
         return frame
 
     def _close_locked(self) -> None:

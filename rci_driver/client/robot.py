@@ -27,7 +27,6 @@ from rci_driver.errors import (
     NotConnected,
     ProtocolError,
     RciError,
-    command_title,
 )
 from rci_driver.spec import MODELS, WIRE_WIDTH, RobotSpec, load_spec
 
@@ -213,7 +212,8 @@ class Robot:
         if command not in wire.VALUE_REPLIES:
             status = frame.fields["status"]
             if status not in wire.SUCCESS_CODES[command]:
-                raise CommandRejected(command, status)
+                raise CommandRejected(command, status, wire.command_title(command),
+                                      wire.status_text(command, status))
         return frame
 
     def _wide(self, values: np.ndarray) -> np.ndarray:
@@ -225,8 +225,8 @@ class Robot:
     def _value(frame: wire.Frame, key: str, allowed: int) -> int:
         v = int(frame.fields[key])
         if not 0 <= v < allowed:
-            raise ProtocolError(f"{command_title(frame.command)} reply: {key} = {v}, expected "
-                                f"0..{allowed - 1}")
+            raise ProtocolError(f"{wire.command_title(frame.command)} reply: {key} = {v}, "
+                                f"expected 0..{allowed - 1}")
         return v
 
     # -----------------------------------------------------------------------------------------

@@ -607,12 +607,13 @@ def test_every_model_packs_n_joints(any_sim):
 
 
 def test_error_texts():
-    from rci_driver.errors import ControlError, command_title
+    from rci_driver.errors import ControlError
 
     e = ControlError(["kCollision", "kInstabilityDetection"], log=[1, 2])
     assert str(e) == "control stopped by the controller: kCollision, kInstabilityDetection"
     assert e.error_bits == ["kCollision", "kInstabilityDetection"] and e.log == [1, 2]
-    assert command_title(W.Command.GET_DI_STATE) == "GetDIState"
-    assert command_title(W.Command.SET_CART_IMP_DESIRED_TAU) == "SetCartImpDesiredTau"
-    assert str(CommandRejected(W.Command.STOP_MOVE, 9)) == (
+    assert W.command_title(W.Command.GET_DI_STATE) == "GetDIState"
+    assert W.command_title(W.Command.SET_CART_IMP_DESIRED_TAU) == "SetCartImpDesiredTau"
+    stop = W.Command.STOP_MOVE
+    assert str(CommandRejected(stop, 9, W.command_title(stop), W.status_text(stop, 9))) == (
         "StopMove rejected: unknown status 9 (status 9)")

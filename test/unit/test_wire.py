@@ -1,4 +1,5 @@
-"""The wire format against the tables of rci-wire.md, restated here independently."""
+"""The wire format against its tables (offsets, sizes, error bits), restated here independently
+of rci_driver.protocol so a slip in either shows."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from rci_driver import protocol as wire
 
 pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
 
-# rci-wire.md §4, offset and size of every RobotState field.
+# Offset and size of every RobotState field (bytes).
 STATE_TABLE = [
     ("message_id", 0, 8), ("q", 8, 56), ("q_c", 64, 56), ("dq_m", 120, 56), ("dq_c", 176, 56),
     ("ddq_c", 232, 56), ("toolTobase_pos_m", 288, 128), ("toolTobase_pos_c", 416, 128),
@@ -25,19 +26,57 @@ STATE_TABLE = [
     ("errors", 1216, 20), ("control_command_success_rate", 1236, 8),
     ("motion_generator_mode", 1244, 1), ("controller_mode", 1245, 1), ("robot_mode", 1246, 1),
 ]
-# rci-wire.md §5
+# Offset and size of every RobotCommand field (bytes).
 COMMAND_TABLE = [
     ("message_id", 0, 8), ("q_c", 8, 56), ("toolTobase_pos_c", 64, 128), ("psi_valid", 192, 1),
     ("psi_c", 193, 8), ("motion_generation_finished", 201, 1), ("dynamic_wall", 202, 32),
     ("tau_c", 234, 56),
 ]
-# rci-wire.md §3: (id, request bytes, reply bytes)
+# Every TCP command: (id, request bytes, reply bytes), the 10-byte header included.
 TCP_TABLE = [
     (0, 12, 11), (1, 11, 11), (2, 10, 11), (3, 12, 11), (4, 10, 11), (5, 163, 11), (6, 122, 11),
     (7, 66, 11), (8, 66, 11), (9, 58, 11), (10, 138, 11), (11, 114, 11), (12, 58, 11),
     (13, 34, 11), (14, 18, 11), (15, 10, 11), (16, 10, 1291), (17, 139, 11), (18, 59, 11),
     (19, 12, 11), (20, 11, 12), (21, 12, 11), (22, 10, 11), (23, 10, 11), (24, 10, 11),
 ]
+
+# The RobotState's error bits: (bit, ErrorBit member, the vendor's name).
+ERROR_TABLE = [
+    (0, "ACTUAL_JOINT_POSITION", "kActualJointPositionLimitsViolation"),
+    (1, "ACTUAL_CARTESIAN_POSITION", "kActualCartesianPositionLimitsViolation"),
+    (2, "ACTUAL_ELBOW", "kActualCartesianMotionGeneratorElbowLimitViolation"),
+    (3, "ACTUAL_JOINT_VELOCITY", "kActualJointVelocityLimitsViolation"),
+    (4, "ACTUAL_CARTESIAN_VELOCITY", "kActualCartesianVelocityLimitsViolation"),
+    (5, "ACTUAL_JOINT_ACCELERATION", "kActualJointAccelerationLimitsViolation"),
+    (6, "ACTUAL_CARTESIAN_ACCELERATION", "kActualCartesianAccelerationLimitsViolation"),
+    (7, "COMMAND_JOINT_POSITION", "kCommandJointPositionLimitsViolation"),
+    (8, "COMMAND_CARTESIAN_POSITION", "kCommandCartesianPositionLimitsViolation"),
+    (9, "COMMAND_ELBOW", "kCommandCartesianMotionGeneratorElbowLimitViolation"),
+    (10, "COMMAND_JOINT_VELOCITY", "kCommandJointVelocityLimitsViolation"),
+    (11, "COMMAND_CARTESIAN_VELOCITY", "kCommandCartesianVelocityLimitsViolation"),
+    (12, "COMMAND_JOINT_ACCELERATION", "kCommandJointAccelerationLimitsViolation"),
+    (13, "COMMAND_CARTESIAN_ACCELERATION", "kCommandCartesianAccelerationLimitsViolation"),
+    (14, "COMMAND_JOINT_JERK", "kCommandJointAccelerationDiscontinuity"),
+    (15, "COLLISION", "kCollision"),
+    (16, "INVALID_FRAME", "kCartesianPositionMotionGeneratorInvalidFrame"),
+    (17, "COMMAND_TORQUE_RATE", "kCommandTorqueDiscontinuity"),
+    (18, "COMMAND_TORQUE_RANGE", "kCommandTorqueRangeViolation"),
+    (19, "INSTABILITY", "kInstabilityDetection"),
+]
+
+
+def test_error_bits_one_table():
+    """ErrorBit and ERROR_NAMES name the same error at every bit, and both match the table."""
+    assert wire.N_ERRORS == len(wire.ERROR_NAMES) == len(wire.ErrorBit) == len(ERROR_TABLE)
+    assert wire.STATE_DTYPE["errors"].shape == (wire.N_ERRORS,)
+    for bit, member, vendor in ERROR_TABLE:
+        b = wire.ErrorBit[member]
+        assert int(b) == bit and wire.ErrorBit(bit) is b, member
+        assert wire.ERROR_NAMES[b] == b.vendor_name == vendor, member
+    for b in wire.ErrorBit:  # and each member's name is the one at its own bit
+        errors = np.zeros(wire.N_ERRORS, np.uint8)
+        errors[b] = 1
+        assert wire.error_names(errors) == [b.vendor_name]
 
 
 @pytest.mark.parametrize("dtype,table,size", [
@@ -178,6 +217,8 @@ def test_tcp_errors():
         wire.encode_request(wire.Command.SET_JOINT_IMPEDANCE, 1, stiffness=[1.0] * 6)
     with pytest.raises(wire.WireError, match="missing field 'power'"):
         wire.encode_request(wire.Command.SET_MOTOR_POWER, 1)
+    with pytest.raises(wire.WireError, match="'udp_port': inf is not a single number"):
+        wire.encode_request(wire.Command.CONNECT, 1, udp_port=float("inf"))
 
 
 def test_frame_reader_split_and_joined():
