@@ -1,4 +1,5 @@
-"""Tiny helpers shared by tests and benchmarks: loopback addresses, free ports, the ROS 2 env.
+"""Tiny helpers shared by tests and benchmarks: loopback addresses, free ports, the ROS 2 env,
+waiting for a condition, and the one factory of simulator fixtures.
 
 Import as `from helpers import ...` (test/ is on sys.path under pytest; bench scripts add it).
 """
@@ -9,7 +10,12 @@ import os
 import random
 import socket
 import sys
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 REPO = Path(__file__).resolve().parent.parent
 DDS_PROFILE = REPO / "config" / "dds" / "fastdds_loopback.xml"
@@ -56,3 +62,47 @@ def ros_env(base: dict[str, str] | None = None, domain: int | None = None) -> di
     )
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; conflicts with the discovery range
     return env
+
+
+def poll_until(condition: Callable[[], T], timeout: float, what: str, interval: float = 0.01,
+               detail: Callable[[], Any] | None = None) -> T:
+    """The first truthy value of condition(), polled every `interval` s for up to `timeout` s.
+
+    Stands where a sleep would stand for "long enough for X to happen": it waits as long as X
+    takes, no longer, and on a time-out the AssertionError names X (and `detail()`, e.g. the
+    last state seen) instead of failing later on an unrelated assert."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            extra = f"; {detail()}" if detail is not None else ""
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}{extra}")
+        time.sleep(interval)
+
+
+def sim_fixture(model: str = "xMatePro7", *, scope: str = "module",
+                vary: tuple[str, Sequence] | None = None, **options):
+    """A pytest fixture yielding a started SimProcess(model, **options), stopped after its
+    scope: `sim = sim_fixture(extra_args=("--rt-priority", "0"))` in a test module.
+
+    `vary=("command_policy", ["arrival", "first-per-id"])` (or `("model", MODELS)`) runs every
+    test using the fixture once per value, the value given as that argument; ids are the values.
+    """
+    import pytest
+
+    from rci_driver.sim import SimProcess
+
+    values = None if vary is None else list(vary[1])
+
+    @pytest.fixture(scope=scope, params=values, ids=None if values is None else
+                    [str(v) for v in values])
+    def sim(request):
+        kw: dict[str, Any] = {"model": model, **options}
+        if vary is not None:
+            kw[vary[0]] = request.param
+        with SimProcess(**kw) as process:
+            yield process
+
+    return sim

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import poll_until, sim_fixture
 
 from rci_driver import protocol as wire
 from rci_driver.client.robot import Robot
@@ -36,29 +37,37 @@ def connect(sim: SimProcess) -> Robot:
 
 
 def wait_settled(robot: Robot, goal, tol: float, timeout: float = 2.0) -> np.ndarray:
-    deadline = time.monotonic() + timeout
-    while True:
+    """The joints once within `tol` of goal (the servo's lag settles after the command stops)."""
+    def settled():
         q = robot.read_state().q.copy()
-        if np.max(np.abs(q - goal)) < tol or time.monotonic() > deadline:
-            return q
-        time.sleep(0.02)
+        return (q,) if np.max(np.abs(q - goal)) < tol else None
+
+    return poll_until(settled, timeout, f"the joints within {tol} rad of {goal}",
+                      detail=lambda: f"at {robot.read_state().q}")[0]
+
+
+def wait_position(robot: Robot, goal: np.ndarray, tol: float, timeout: float = 2.0):
+    """The first state whose TCP position is within `tol` of goal's (the servo settling)."""
+    def settled():
+        s = robot.read_state()
+        return (s,) if np.max(np.abs(s.toolTobase_pos_m[:3, 3] - goal[:3, 3])) < tol else None
+
+    return poll_until(settled, timeout, f"the TCP within {tol} m of {goal[:3, 3]}",
+                      detail=lambda: f"at {robot.read_state().toolTobase_pos_m[:3, 3]}")[0]
 
 
 def errors(sim: SimProcess) -> list[str]:
     return sim.control.status()["errors"]
 
 
-# The real controller's rule for which command runs is not published (rci-wire.md 6.7): the
-# client must work under both the simulator's policies, with the state stream stalling 2-8 ms
-# every few hundred ms (states held and delivered together, ids unchanged) so that the loop's
-# state timeouts happen in every test.
+# The real controller's rule for which command runs is not published (docs/sim.md, "Which
+# command runs"): the client must work under both the simulator's policies, with the state
+# stream stalling 2-8 ms every few hundred ms (states held and delivered together, ids
+# unchanged) so that the loop's state timeouts happen in every test.
 HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8, mode="burst")
 
 
-@pytest.fixture(scope="module", params=["arrival", "first-per-id"])
-def sim(request):
-    with SimProcess("xMatePro7", extra_args=SIM_ARGS, command_policy=request.param) as s:
-        yield s
+sim = sim_fixture(vary=("command_policy", ["arrival", "first-per-id"]), extra_args=SIM_ARGS)
 
 
 @pytest.fixture
@@ -118,10 +127,11 @@ def test_unshaped_step_trips_the_simulator(sim, robot):
         cmd["message_id"] = state["message_id"]
         udp.send_command(cmd)
         udp.recv_state(state, 0.01)
-    time.sleep(0.05)
-    bits = errors(sim)
-    robot.stop_move()
-    assert "kCommandJointVelocityLimitsViolation" in bits
+    try:
+        poll_until(lambda: "kCommandJointVelocityLimitsViolation" in errors(sim), 1.0,
+                   "the simulator to flag the jump", detail=lambda: errors(sim))
+    finally:
+        robot.stop_move()
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
@@ -248,8 +258,7 @@ def test_move_l_straight_line(sim, robot):
         control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
     finally:
         MoveCartesian.update = orig
-    time.sleep(0.3)
-    end = robot.read_state()
+    end = wait_position(robot, goal, 1e-3)
     np.testing.assert_allclose(end.toolTobase_pos_m[:3, 3], goal[:3, 3], atol=1e-3)
     np.testing.assert_allclose(model.pose_error(goal, end.toolTobase_pos_m)[3:], 0, atol=5e-3)
     # The measured path stays near the straight line (the servo lags but does not wander).
@@ -268,9 +277,7 @@ def test_move_l_all_models(model):
         goal = robot.read_state().toolTobase_pos_m.copy()
         goal[:3, 3] += [-0.04, 0.03, 0.05]
         control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)
-        time.sleep(0.3)
-        np.testing.assert_allclose(robot.read_state().toolTobase_pos_m[:3, 3], goal[:3, 3],
-                                   atol=1e-3)
+        wait_position(robot, goal, 1e-3)
         assert errors(sim) == []
 
 
@@ -369,9 +376,9 @@ def test_streamer_retargets_smoothly(sim, robot):
     b[0] -= 0.2
     with control.JointStreamer(robot, speed_factor=0.6, priority=PRIO) as stream:
         stream.set_target(a)
-        time.sleep(0.25)  # mid-motion
+        time.sleep(0.25)  # the scenario: the retarget comes mid-motion
         stream.set_target(b)
-        time.sleep(1.2)
+        time.sleep(1.2)  # the scenario: the streamer holds b a while and must still be running
         assert stream.running
     np.testing.assert_allclose(wait_settled(robot, b, 3e-3), b, atol=3e-3)
     assert errors(sim) == []

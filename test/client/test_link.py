@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 from helpers import loopback_address
-from raw_server import RawServer  # noqa: F401
+from raw_server import RawServer
 
 from rci_driver import protocol as wire
 from rci_driver.client.link import TcpLink, UdpLink
@@ -29,8 +29,6 @@ def loopback_pair() -> tuple[str, str]:
     while b == a:
         b = loopback_address()
     return a, b
-
-
 
 
 def reply(frame: wire.Frame, status: int = 0, cid: int | None = None, command=None) -> bytes:
@@ -57,7 +55,7 @@ def test_reply_split_into_single_bytes_is_reassembled(addr):
             dynamic_without_friction=np.ones(45))
         for i in range(0, len(model), 97):  # many pieces, each its own segment
             conn.sendall(model[i : i + 97])
-            time.sleep(0.001)
+            time.sleep(0.001)  # the scenario: each piece leaves in a segment of its own
 
     server, link = serve(addr, script)
     try:
@@ -274,11 +272,11 @@ def test_udp_timeout_latest_and_drain(udp):
     assert not link.recv_state(out, 0.0)
     for i in range(1, 6):
         ctrl.sendto(state_bytes(i), link.local)
-    time.sleep(0.05)
+    time.sleep(0.05)  # the kernel queues them (no signal says when; loopback takes microseconds)
     assert link.recv_latest(out, 0.1) and out["message_id"] == 5
     for i in range(6, 9):
         ctrl.sendto(state_bytes(i), link.local)
-    time.sleep(0.05)
+    time.sleep(0.05)  # as above: all three queued before the drain
     assert link.drain() == 3
     assert not link.recv_state(out, 0.0)
 

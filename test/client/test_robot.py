@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import loopback_address
+from helpers import loopback_address, poll_until, sim_fixture
 
 from rci_driver import protocol as wire
 from rci_driver.client.robot import Robot
@@ -24,7 +24,6 @@ from rci_driver.errors import (
     CommandRejected,
     CommandTimeout,
     NotConnected,
-    RciError,
 )
 from rci_driver.sim import SimProcess
 from rci_driver.spec import MODELS, load_spec
@@ -61,46 +60,38 @@ def other_loopback(*taken: str) -> str:
 
 def wait_state(robot: Robot, pred, timeout: float = 2.0) -> W.RobotState:
     """The first state that satisfies pred (the controller applies things cycle by cycle)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        s = robot.read_state()
-        if pred(s):
-            return s
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no such state within {timeout} s; last: mode "
-                                 f"{W.RobotMode(s.robot_mode).name}, errors {s.error_names}")
-        time.sleep(0.005)
+    seen: list[W.RobotState] = []
+
+    def holds() -> bool:
+        seen[:] = [robot.read_state()]
+        return pred(seen[0])
+
+    poll_until(holds, timeout, f"a state with {pred}", interval=0.005,
+               detail=lambda: f"last: mode {W.RobotMode(seen[0].robot_mode).name}, "
+                              f"errors {seen[0].error_names}")
+    return seen[0]
 
 
-def reset(robot: Robot, sim: SimProcess) -> None:
-    """Leave the shared simulator as a fresh one for the next test."""
-    c = sim.control
-    c.clear_external_force()
-    c.clear_faults()
-    c.release_estop()
-    for call in (robot.stop_move, robot.stop_drag, robot.automatic_error_recovery,
-                 lambda: robot.set_motor_power(False),
-                 lambda: robot.set_collision_behavior(robot.spec.collision_max),
-                 lambda: robot.set_coor(np.eye(4))):
-        try:
-            call()
-        except RciError:
-            pass
+def reset(sim: SimProcess) -> None:
+    """Leave the shared simulator as a fresh one for the next test: its control interface's
+    reset (no motion, drag, errors, faults, external force or e-stop; motors off; default
+    collision thresholds, tool frame and other settings; counters zero), which raises if it
+    fails, where stopping each thing through the Robot API had to ignore every refusal of a
+    thing that was not running."""
+    sim.control.reset(motors_on=False)
+    s = sim.control.status()
+    assert not s["errors"] and not s["motor_on"] and not s["moving"], s
 
 
-@pytest.fixture(scope="module")
-def sim():
-    with SimProcess("xMatePro7", extra_args=SIM_ARGS) as s:
-        yield s
+sim = sim_fixture(extra_args=SIM_ARGS)
 
 
 @pytest.fixture
 def robot(sim):
     r = connect(sim)
     yield r
-    if r.tcp.connected:
-        reset(r, sim)
     r.close()
+    reset(sim)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -109,7 +100,7 @@ def robot(sim):
 
 def test_state_is_fresh_and_matches_the_controller(robot, sim):
     a = robot.read_state()
-    time.sleep(0.02)
+    time.sleep(0.02)  # the scenario: about 20 states queue in the socket meanwhile
     b = robot.read_state()
     assert b.message_id >= a.message_id + 5  # the queued states were skipped, not returned
     assert b.q.shape == (7,) and b.toolTobase_pos_m.shape == (4, 4)
@@ -145,11 +136,12 @@ def test_no_state_stream_names_what_is_missing(sim):
 def test_paused_stream_raises_then_recovers(robot, sim):
     robot.state_timeout = 0.2
     sim.control.pause_stream(0.5)
-    time.sleep(0.05)
+    poll_until(lambda: sim.control.status()["counters"]["states_paused"], 2.0,
+               "the simulator to skip a state (every state before the pause is sent)")
     robot.udp.drain()
     with pytest.raises(NotConnected, match="no RobotState"):
         robot.read_state()
-    time.sleep(0.4)
+    robot.state_timeout = 2.0  # the read waits out the rest of the pause
     assert robot.read_state().message_id > 0
 
 
@@ -210,7 +202,8 @@ def test_malformed_datagrams_from_the_controller_address_are_counted(robot, sim)
     bad_mode[-2] = 9  # controller_mode out of range
     for data in (b"\x00" * 100, bytes(W.STATE_SIZE + 10), bytes(bad_mode)):
         sim.control.send_raw(data)  # from the controller's address and port: passes the check
-    time.sleep(0.02)
+    poll_until(lambda: robot.read_state() and robot.udp_stats.malformed >= 3, 1.0,
+               "the three datagrams read and counted malformed")
     s = robot.read_state()
     assert W.ControllerMode(s.controller_mode)  # a valid state came through
     assert robot.udp_stats.malformed == 3
@@ -463,7 +456,7 @@ def test_reboot_robot():
             with pytest.raises(NotConnected):  # the controller drops TCP while it restarts
                 robot.get_motor_state()
             robot.close()  # frees the UDP port for the new connection
-            time.sleep(0.6)
+            poll_until(lambda: not sim.control.status()["rebooting"], 5.0, "the reboot to end")
             with connect(sim) as again:
                 assert again.read_state().message_id > 0
             assert settings(sim)["collision_thresholds"] == list(load_spec("xMate7").collision_max)
@@ -567,10 +560,7 @@ def test_argument_error_attributes(robot):
 # All four models
 
 
-@pytest.fixture(scope="module", params=MODELS)
-def any_sim(request):
-    with SimProcess(request.param, extra_args=SIM_ARGS) as s:
-        yield s
+any_sim = sim_fixture(vary=("model", MODELS), extra_args=SIM_ARGS)
 
 
 def test_every_model_packs_n_joints(any_sim):

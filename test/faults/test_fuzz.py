@@ -32,7 +32,7 @@ from fuzz_support import (
     split_stream,
     state_problem,
 )
-from helpers import loopback_address
+from helpers import loopback_address, sim_fixture
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from raw_server import RawServer
@@ -44,7 +44,6 @@ from rci_driver.client.robot import Robot
 from rci_driver.controllers import run as control
 from rci_driver.errors import CommandTimeout, ProtocolError
 from rci_driver.realtime.loop import MotionFinished
-from rci_driver.sim import SimProcess
 from rci_driver.sim.options import SimOptions
 
 C = wire.Command
@@ -143,10 +142,7 @@ def test_encoding_bad_values_raises_wire_error_only(command, command_id, value):
 # The simulated controller over loopback
 
 
-@pytest.fixture(scope="module")
-def sim():
-    with SimProcess("xMatePro7", loss_threshold=1000) as s:
-        yield s
+sim = sim_fixture(loss_threshold=1000)
 
 
 def counters(sim) -> dict:
@@ -350,7 +346,7 @@ def test_client_loop_drops_spoofed_and_malformed_states(sim):
                 if state_problem(data):
                     sim.control.send_raw(data)
                     sent["malformed"] += 1
-            time.sleep(0.002)
+            time.sleep(0.002)  # the scenario: the bad datagrams come paced, among the states
         done.set()
 
     seen = []
@@ -374,7 +370,9 @@ def test_client_loop_drops_spoofed_and_malformed_states(sim):
         assert stats.rejected_sources == sent["spoofed"]
         assert stats.malformed == sent["malformed"]
         ids = np.array([m for m, _, _ in seen])
-        assert ids.max() < 2**61 and np.all(np.diff(ids) >= 0)
+        # the controller saw each state once, in stream order (ids strictly increasing: none
+        # repeated, none reordered) and never the spoofed one (its id 2**62 would stand out)
+        assert ids.max() < 2**61 and np.all(np.diff(ids) > 0), ids
         assert not any(e for _, _, e in seen)
         assert max(float(np.max(np.abs(q - q0))) for _, q, _ in seen) < 1e-3
         assert sim.control.status()["errors"] == []
