@@ -10,9 +10,7 @@ import pinocchio as pin
 H = 0.001
 
 
-
 TOL = 1 + 1e-9  # finite differences of exact samples may touch a limit up to rounding
-
 
 
 def fd(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -23,13 +21,11 @@ def fd(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return v, a, np.diff(a, axis=0) / H
 
 
-
 def fd_ratios(samples, v_max, a_max, j_max) -> np.ndarray:
     """max |finite difference| / limit for (velocity, acceleration, jerk), per coordinate."""
     v, a, j = fd(samples)
     return np.array([(np.abs(v) / v_max).max(), (np.abs(a) / a_max).max(),
                      (np.abs(j) / j_max).max()])
-
 
 
 def pose_fd_ratios(poses, v_max, a_max, j_max, frame: str = "body") -> np.ndarray:
@@ -47,7 +43,6 @@ def pose_fd_ratios(poses, v_max, a_max, j_max, frame: str = "body") -> np.ndarra
         out.append([np.linalg.norm(d, axis=1).max() / lim[i]
                     for d, lim in ((x, v_max), (a, a_max), (j, j_max))])
     return np.array(out)
-
 
 
 def make_pose(p, rotvec) -> np.ndarray:

@@ -28,8 +28,8 @@ from rci_driver.controllers.base import (
 )
 from rci_driver.motion import (
     DEFAULT_MARGIN,
+    SpeedFactor,
     advance,
-    check_speed_factor,
     cycles_of,
     make_ruckig,
     set_rest,
@@ -41,7 +41,7 @@ class OnlineCartesianTarget:
     """A streamed TCP goal: set_target(T) at any time; step() gives the next cycle's pose."""
 
     def __init__(self, spec, speed_factor: float, margin: float = DEFAULT_MARGIN) -> None:
-        k = check_speed_factor(speed_factor) * margin / math.sqrt(3.0)
+        k = SpeedFactor(speed_factor) * margin / math.sqrt(3.0)
         lim = [np.repeat(np.asarray(x, dtype=float) * k, 3) for x in
                (spec.dp_max, spec.ddp_max, spec.dddp_max)]
         self._otg, self._inp, self._out = make_ruckig(6, spec.cycle_time, *lim)

@@ -1,9 +1,10 @@
 """move_joints / move_cartesian: one rest-to-rest move, run by the MoveJoints / MoveCartesian
 actions (not selectable with switch_controller).
 
-params: `goal` (n joint positions, or 16 row-major pose values), `speed_factor` (0, 1], and for
-move_cartesian `elbow` (rad; NaN = free, 7-joint arms only). The move ends with MotionFinished;
-the loop then brings the arm to rest and the node sends StopMove.
+params (built from a motion.MovePlan by params_of): `goal` (n joint positions, or 16 row-major
+pose values), `speed_factor` (0.001..1, motion.SpeedFactor), and for move_cartesian `elbow` (rad;
+NaN = free, 7-joint arms only). The move ends with MotionFinished; the loop then brings the arm to
+rest and the node sends StopMove.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.controllers.base import ControllerPlugin
-from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, cycles_of
+from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, MovePlan, cycles_of
 from rci_driver.realtime.loop import MotionFinished, OutputKind
 
 
@@ -29,6 +30,11 @@ class MoveJoints(ControllerPlugin):
     def __init__(self, spec, params, setpoint) -> None:
         super().__init__(spec, params, setpoint)
         self.generator = JointMotionGenerator(spec, params["speed_factor"], params["goal"])
+
+    @staticmethod
+    def params_of(plan: MovePlan) -> dict:
+        """The params that run a planned joint move (plain values: they cross processes)."""
+        return {"goal": plan.goal.tolist(), "speed_factor": float(plan.speed_factor)}
 
     def start(self, state) -> None:
         self.generator.start(state.q.copy())
@@ -53,6 +59,12 @@ class MoveCartesian(ControllerPlugin):
         self.generator = CartesianMotionGenerator(spec, params["speed_factor"], goal)
         elbow = float(params.get("elbow", math.nan))
         self.psi = elbow if math.isfinite(elbow) and spec.has_elbow else None
+
+    @staticmethod
+    def params_of(plan: MovePlan) -> dict:
+        """The params that run a planned Cartesian move (plain values: they cross processes)."""
+        return {"goal": plan.goal.ravel().tolist(), "speed_factor": float(plan.speed_factor),
+                "elbow": math.nan if plan.psi is None else float(plan.psi)}
 
     def start(self, state) -> None:
         self.generator.start(state.toolTobase_pos_m.copy())

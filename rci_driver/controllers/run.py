@@ -7,7 +7,6 @@ its own) with SCHED_FIFO when the OS grants it and the garbage collector paused.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 
@@ -16,7 +15,12 @@ import numpy as np
 from rci_driver import protocol as wire
 from rci_driver.controllers.move import MoveCartesian, MoveJoints
 from rci_driver.errors import ArgumentError, RciError
-from rci_driver.motion import OnlineJointTarget, cartesian_move_speed, cycles_of, joint_move_speed
+from rci_driver.motion import (
+    OnlineJointTarget,
+    cycles_of,
+    plan_cartesian_move,
+    plan_joint_move,
+)
 from rci_driver.realtime.loop import (
     KIND_OF_CONTROLLER,
     CallbackController,
@@ -81,9 +85,8 @@ def move_j(robot, q_goal, speed_factor: float = 0.2, config: LoopConfig | None =
            priority: int = DEFAULT_PRIORITY) -> wire.RobotState:
     """Joint move to q_goal, all joints synchronised (the SDK's MOVEJ / JointMotionGenerator),
     slowed where needed so that the TCP stays inside the Cartesian velocity limit."""
-    q_start = robot.read_state().q.copy()
-    speed = joint_move_speed(robot.model, q_start, q_goal, speed_factor)
-    mover = MoveJoints(robot.spec, {"goal": q_goal, "speed_factor": speed}, None)
+    plan = plan_joint_move(robot.model, robot.read_state().q.copy(), q_goal, speed_factor)
+    mover = MoveJoints(robot.spec, MoveJoints.params_of(plan), None)
     robot.start_move(mover.controller_mode, mover.motion_mode)
     return run_controller(robot, mover, config, priority)
 
@@ -95,10 +98,8 @@ def move_l(robot, pose_goal, speed_factor: float = 0.2, psi: float | None = None
     state = robot.read_state()
     if psi is None and robot.spec.has_elbow:
         psi = float(state.psi_m)
-    speed = cartesian_move_speed(robot.model, state.q.copy(), pose_goal, speed_factor, psi)
-    params = {"goal": np.ravel(pose_goal), "speed_factor": speed,
-              "elbow": math.nan if psi is None else psi}
-    mover = MoveCartesian(robot.spec, params, None)
+    plan = plan_cartesian_move(robot.model, state.q.copy(), pose_goal, speed_factor, psi)
+    mover = MoveCartesian(robot.spec, MoveCartesian.params_of(plan), None)
     robot.start_move(mover.controller_mode, mover.motion_mode)
     return run_controller(robot, mover, config, priority)
 

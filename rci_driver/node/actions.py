@@ -18,14 +18,10 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 
 from rci_driver.client import validate
 from rci_driver.controllers.base import pose_matrix
+from rci_driver.controllers.move import MoveCartesian as CartesianMover
+from rci_driver.controllers.move import MoveJoints as JointMover
 from rci_driver.errors import ArgumentError, RciError
-from rci_driver.kinematics import IKError
-from rci_driver.motion import (
-    CartesianMotionGenerator,
-    JointMotionGenerator,
-    cartesian_move_speed,
-    joint_move_speed,
-)
+from rci_driver.motion import SpeedFactor, plan_cartesian_move, plan_joint_move
 from rci_driver.node import convert
 from rci_driver.node.threads import offload
 from rci_msgs.action import MoveCartesian, MoveJoints
@@ -82,11 +78,8 @@ class Actions:
         try:
             goal = validate.joints("positions", list(gh.request.positions), spec, spec.q_min,
                                    spec.q_max, "rad")
-            sf = speed_factor(gh.request.speed_factor)
-            state = d.state()
-            sf = joint_move_speed(d.robot.model, state.q.copy(), goal, sf)  # TCP inside dp_max
-            plan = JointMotionGenerator(spec, sf, goal)
-            plan.start(state.q.copy())
+            sf = SpeedFactor(gh.request.speed_factor)
+            plan = plan_joint_move(d.robot.model, d.state().q.copy(), goal, sf)
         except (RciError, ValueError) as e:
             result.message = str(e)
             return "aborted", result
@@ -97,11 +90,10 @@ class Actions:
             return fb
 
         def reached(state):
-            err = float(np.max(np.abs(state.q - plan.q_goal)))
+            err = float(np.max(np.abs(state.q - plan.goal)))
             return err <= JOINT_TOLERANCE, f"{err:.4g} rad from the goal"
 
-        outcome, text, state = self._run(gh, "move_joints",
-                                         {"goal": goal.tolist(), "speed_factor": sf},
+        outcome, text, state = self._run(gh, "move_joints", JointMover.params_of(plan),
                                          plan.duration, feedback, reached)
         result.success, result.message = outcome == "succeeded", text
         if state is not None:
@@ -114,7 +106,7 @@ class Actions:
         req = gh.request
         try:
             T = pose_matrix("target", req.target.position, req.target.orientation)
-            sf = speed_factor(req.speed_factor)
+            sf = SpeedFactor(req.speed_factor)
             elbow = float(req.elbow)
             if math.isfinite(elbow):
                 if not spec.has_elbow:
@@ -125,15 +117,7 @@ class Actions:
                 raise ArgumentError("elbow", elbow, "-pi..pi rad, or NaN (free)",
                                     problem="is not finite")
             psi = elbow if math.isfinite(elbow) else None
-            state = d.state()
-            try:
-                d.robot.model.ik(T, state.q.copy(), psi=psi)
-            except IKError as e:
-                raise ArgumentError("target", "pose", "a reachable pose",
-                                    detail=f"is not reachable: {e}") from None
-            sf = cartesian_move_speed(d.robot.model, state.q.copy(), T, sf, psi)  # joints in limits
-            plan = CartesianMotionGenerator(spec, sf, T)
-            plan.start(state.toolTobase_pos_m.copy())
+            plan = plan_cartesian_move(d.robot.model, d.state().q.copy(), T, sf, psi, "target")
         except (RciError, ValueError) as e:
             result.message = str(e)
             return "aborted", result
@@ -150,9 +134,8 @@ class Actions:
             ok = dp <= POSITION_TOLERANCE and dr <= ROTATION_TOLERANCE
             return ok, f"{dp * 1e3:.3g} mm and {dr:.3g} rad from the target"
 
-        outcome, text, state = self._run(
-            gh, "move_cartesian", {"goal": T.ravel().tolist(), "speed_factor": sf,
-                                   "elbow": elbow}, plan.duration, feedback, reached)
+        outcome, text, state = self._run(gh, "move_cartesian", CartesianMover.params_of(plan),
+                                         plan.duration, feedback, reached)
         result.success, result.message = outcome == "succeeded", text
         if state is not None:
             convert.fill_pose(result.final_pose, state.toolTobase_pos_m)
@@ -199,7 +182,3 @@ class Actions:
         fb.progress = 1.0
         gh.publish_feedback(fb)
         return "succeeded", restored.lstrip("; "), state
-
-
-def speed_factor(value) -> float:
-    return validate.scalar("speed_factor", value, 1e-3, 1.0)

@@ -8,25 +8,29 @@ part of the check).
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pinocchio as pin
 import pytest
-from limit_checks import TOL, H, fd, fd_ratios, make_pose, pose_fd_ratios  # noqa: F401
+from limit_checks import TOL, H, fd_ratios, make_pose, pose_fd_ratios
 
-from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, OnlineJointTarget
+from rci_driver.controllers.cartesian_pose import OnlineCartesianTarget
+from rci_driver.errors import ArgumentError
+from rci_driver.kinematics import RobotModel
+from rci_driver.motion import (
+    CartesianMotionGenerator,
+    JointMotionGenerator,
+    OnlineJointTarget,
+    SpeedFactor,
+    joint_limits,
+    plan_cartesian_move,
+    plan_joint_move,
+    planning,
+)
 from rci_driver.spec import MODELS, load_spec
 
 pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
-
-
-
-
-
-
-
-
-
 
 
 def run_joint(gen: JointMotionGenerator, q0) -> tuple[np.ndarray, int]:
@@ -75,14 +79,35 @@ def test_joint_move_restarts_from_a_new_start():
     np.testing.assert_allclose(traj[3], np.full(7, -0.2), atol=1e-6)
 
 
-@pytest.mark.parametrize("bad", [0.0, -0.1, 1.01, math.nan, math.inf])
-def test_bad_speed_factor_is_refused_with_value_and_range(bad):
+@pytest.mark.parametrize("bad,problem", [
+    (0.0, "= 0.0 is out of range"), (-0.1, "= -0.1 is out of range"),
+    (1.01, "= 1.01 is out of range"), (0.0009, "= 0.0009 is out of range"),
+    (math.nan, "= nan is not finite"), (math.inf, "= inf is not finite"),
+    (True, "= True is a bool, not a number"), ("0.5", "= '0.5' is not a number"),
+    ([0.5], "= [0.5] is not a single number"), (None, "= None is not numeric"),
+])
+def test_bad_speed_factor_is_refused_with_value_and_range(bad, problem):
     spec = load_spec("xMate3")
-    for make in (lambda: JointMotionGenerator(spec, bad, np.zeros(6)),
+    words = re.escape(f"speed_factor {problem}; allowed: 0.001..1")
+    for make in (lambda: SpeedFactor(bad),
+                 lambda: JointMotionGenerator(spec, bad, np.zeros(6)),
                  lambda: CartesianMotionGenerator(spec, bad, np.eye(4)),
-                 lambda: OnlineJointTarget(spec, bad)):
-        with pytest.raises(ValueError, match=r"speed_factor .* outside the range \(0, 1\]"):
+                 lambda: OnlineJointTarget(spec, bad),
+                 lambda: OnlineCartesianTarget(spec, bad),
+                 lambda: joint_limits(spec, bad)):
+        with pytest.raises(ArgumentError, match=words) as info:
             make()
+        assert isinstance(info.value, ValueError) and info.value.argument == "speed_factor"
+    with pytest.raises(ArgumentError, match=r"^elbow_speed = 0\.0 is out of range"):
+        SpeedFactor(0.0, "elbow_speed")  # the field is named as the caller calls it
+
+
+def test_speed_factor_is_a_float_checked_once():
+    s = SpeedFactor(np.float32(0.25))
+    assert type(s) is SpeedFactor and s == 0.25 and isinstance(s, float)
+    assert SpeedFactor(s) is s  # passed on, not checked again
+    assert SpeedFactor(1) == 1.0 and SpeedFactor(SpeedFactor.MIN) == 0.001
+    assert JointMotionGenerator(load_spec("xMate3"), 0.5, np.zeros(6)).speed_factor == 0.5
 
 
 def test_goal_outside_joint_limits_names_the_joint_and_limit():
@@ -225,3 +250,88 @@ def test_generators_keep_to_time_across_skipped_cycles():
         qs = s.step()
     np.testing.assert_allclose(t.step(3), qs, atol=1e-12)
     np.testing.assert_allclose(t.velocity, s.velocity, atol=1e-12)
+
+
+# -- move planning: each space's limits kept in the other ---------------------------------------
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_joint_plan_slows_a_fast_move_so_the_tcp_keeps_its_velocity_limit(model):
+    robot = RobotModel(load_spec(model))
+    spec = robot.spec
+    q0, goal = 0.3 * spec.q_min, 0.6 * spec.q_max
+
+    def tcp_speed(speed):  # translational and rotational peak over dp_max, by finite differences
+        gen = JointMotionGenerator(spec, speed, goal)
+        traj, _ = run_joint(gen, q0)
+        free = (np.inf, np.inf)
+        return pose_fd_ratios([robot.fk(q) for q in traj], spec.dp_max, free, free)[:, 0]
+
+    assert tcp_speed(1.0).max() > 1.0  # the joint limits alone would let the TCP go too fast
+    plan = plan_joint_move(robot, q0, goal, 1.0)
+    assert 0.001 < plan.speed_factor < 1.0 and type(plan.speed_factor) is SpeedFactor
+    assert tcp_speed(plan.speed_factor).max() <= planning.TCP_SPEED_SHARE * TOL
+    gen = JointMotionGenerator(spec, plan.speed_factor, goal)
+    gen.start(q0)
+    assert plan.duration == gen.duration and np.array_equal(plan.goal, gen.q_goal)
+
+
+def test_joint_plan_keeps_a_slow_speed_and_clamps_the_goal_into_the_soft_limits():
+    robot = RobotModel(load_spec("xMatePro7"))
+    spec = robot.spec
+    goal = np.zeros(7)
+    goal[0] = spec.q_max[0] - 1e-4
+    plan = plan_joint_move(robot, np.zeros(7), goal, 0.05)
+    assert plan.speed_factor == 0.05 and plan.psi is None
+    assert plan.goal[0] == pytest.approx(spec.q_max[0] - math.radians(1.0))
+    with pytest.raises(ArgumentError, match=r"speed_factor = 1\.5 is out of range"):
+        plan_joint_move(robot, np.zeros(7), goal, 1.5)
+    with pytest.raises(ValueError, match=r"q_goal\[0\] = .* is outside joint 1's limits"):
+        plan_joint_move(robot, np.zeros(7), spec.q_max + 0.1, 0.5)
+
+
+def test_cartesian_plan_slows_the_line_so_the_joints_keep_their_velocity_limits():
+    robot = RobotModel(load_spec("xMate7"))
+    spec = robot.spec
+    q0 = 0.3 * spec.q_min
+    start = robot.fk(q0)
+    goal = start.copy()
+    goal[:3, 3] += (0.0, 0.3, -0.2)
+
+    def joint_speed(speed, every):  # peak |dq| / dq_max over the line, solved by IK
+        gen = CartesianMotionGenerator(spec, speed, goal)
+        gen.start(start)
+        qs, done = [q0], False
+        while not done:
+            pose, done = gen.step(every)
+            qs.append(robot.ik(pose, qs[-1]))
+        return float((np.abs(np.diff(qs, axis=0)) / (every * H) / spec.dq_max).max())
+
+    assert joint_speed(1.0, 5) > 1.0  # a straight line at the Cartesian limits is too fast
+    plan = plan_cartesian_move(robot, q0, goal, 1.0, None)
+    assert plan.speed_factor < 1.0 and np.array_equal(plan.goal, goal)
+    assert joint_speed(plan.speed_factor, 50) <= planning.JOINT_SPEED_SHARE
+    gen = CartesianMotionGenerator(spec, plan.speed_factor, goal)
+    gen.start(start)
+    assert plan.duration == gen.duration
+
+
+def test_cartesian_plan_refuses_what_it_cannot_reach_naming_the_field():
+    robot = RobotModel(load_spec("xMate3"))
+    q0 = np.zeros(6)
+    far = robot.fk(q0)
+    far[:3, 3] = (3.0, 0.0, 0.4)
+    with pytest.raises(ArgumentError, match=r"^target is not reachable: .*allowed: a reachable"):
+        plan_cartesian_move(robot, q0, far, 0.5, None, "target")
+    bad = np.eye(4)
+    bad[0, 0] = 2.0
+    with pytest.raises(ValueError, match=r"pose_goal\[:3, :3\] is not a rotation"):
+        plan_cartesian_move(robot, q0, bad, 0.5, None)
+    here = plan_cartesian_move(robot, q0, robot.fk(q0), 0.5, None)
+    assert here.duration == 0.0 and here.speed_factor == 0.5
+
+
+def test_a_plan_that_would_need_a_speed_factor_below_the_floor_is_refused():
+    assert planning._slower(SpeedFactor(0.5), 2.0, "x") == pytest.approx(0.5 / 2.1)
+    with pytest.raises(ValueError, match=r"speed factor of 0\.00095, below 0\.001, to keep x"):
+        planning._slower(SpeedFactor(0.002), 2.0, "x")
