@@ -12,9 +12,9 @@ from enum import IntEnum
 import numpy as np
 
 from rci_driver.errors import ArgumentError
+from rci_driver.geometry import UNIT_QUATERNION_TOLERANCE, pose_defect, xyz_quat_to_pose
 from rci_driver.spec import RobotSpec
 
-POSE_TOLERANCE = 1e-5  # the vendor's tolerance on unit rotation columns (rci-wire.md section 2)
 _SYMMETRY_TOLERANCE = 1e-9
 
 
@@ -106,8 +106,8 @@ def enum(name: str, cls: type[IntEnum], value, allowed=None) -> IntEnum:
 
 
 def pose(name: str, value) -> np.ndarray:
-    """A homogeneous 4x4 transform (4x4 or 16 row-major values): finite, bottom row 0 0 0 1,
-    proper orthonormal rotation within POSE_TOLERANCE."""
+    """A homogeneous 4x4 transform (4x4 or 16 row-major values): finite, and a rigid transform
+    by geometry's check (bottom row 0 0 0 1, orthonormal rotation, within POSE_TOLERANCE)."""
     a = _numeric(name, value)
     if a.shape == (16,):
         a = a.reshape(4, 4)
@@ -115,27 +115,22 @@ def pose(name: str, value) -> np.ndarray:
         raise ArgumentError(name, value, "a 4x4 matrix or 16 row-major values",
                             detail=f"has shape {a.shape}")
     _finite(name, a)
-    tol = POSE_TOLERANCE
-    bottom = a[3]
-    if np.max(np.abs(bottom - (0.0, 0.0, 0.0, 1.0))) > tol:
-        raise ArgumentError(name, a, f"0 0 0 1 (tolerance {tol:g})",
-                            detail=f"has bottom row {bottom.tolist()}")
-    r = a[:3, :3]
-    norms = np.linalg.norm(r, axis=0)
-    for i in range(3):
-        if abs(norms[i] - 1.0) > tol:
-            raise ArgumentError(name, a, f"unit columns (tolerance {tol:g})",
-                                detail=f"has rotation column {i} of length {norms[i]:.9g}")
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        d = float(r[:, i] @ r[:, j])
-        if abs(d) > tol:
-            raise ArgumentError(name, a, f"orthogonal columns (|dot| <= {tol:g})",
-                                detail=f"has rotation columns {i} and {j} with dot {d:.3g}")
-    det = float(np.linalg.det(r))
-    if det < 0:
-        raise ArgumentError(name, a, "a rotation (determinant +1)",
-                            detail=f"is a reflection (determinant {det:.6g})")
+    defect = pose_defect(a)
+    if defect is not None:
+        raise ArgumentError(name, a, defect.allowed, detail=defect.detail)
     return a
+
+
+def xyz_quat_pose(name: str, position, orientation) -> np.ndarray:
+    """A pose given as position (3 values, m) and quaternion (x y z w), as a 4x4. The quaternion
+    must be unit within UNIT_QUATERNION_TOLERANCE: a non-unit one is refused, not normalised."""
+    xyz = vector(f"{name}.position", position, 3, unit="m")
+    quat = vector(f"{name}.orientation", orientation, 4)
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > UNIT_QUATERNION_TOLERANCE:
+        raise ArgumentError(f"{name}.orientation", quat.tolist(), "a unit quaternion (x y z w)",
+                            detail=f"has norm {norm:.6g}")
+    return xyz_quat_to_pose(xyz, quat)
 
 
 # ---------------------------------------------------------------------------------------------

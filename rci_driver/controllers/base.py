@@ -218,19 +218,10 @@ def from_joint_state(spec: RobotSpec, msg, joint_names: Sequence[str]) -> np.nda
 
 
 def pose_matrix(name: str, position, orientation) -> np.ndarray:
-    """A geometry_msgs Pose (position, orientation) as a 4x4; the quaternion must be unit
-    (within 1e-3) — a non-unit one is refused rather than silently normalised."""
-    from rci_driver.kinematics import xyz_quat_to_pose
-
-    xyz = np.array([position.x, position.y, position.z], dtype=float)
-    quat = np.array([orientation.x, orientation.y, orientation.z, orientation.w], dtype=float)
-    validate.vector(f"{name}.position", xyz, 3, unit="m")
-    validate.vector(f"{name}.orientation", quat, 4)
-    norm = float(np.linalg.norm(quat))
-    if abs(norm - 1.0) > 1e-3:
-        raise ArgumentError(f"{name}.orientation", quat.tolist(), "a unit quaternion (x y z w)",
-                            detail=f"has norm {norm:.6g}")
-    return xyz_quat_to_pose(xyz, quat)
+    """A geometry_msgs Pose (position, orientation) as a 4x4 (validate.xyz_quat_pose: a
+    non-unit quaternion is refused rather than silently normalised)."""
+    return validate.xyz_quat_pose(name, (position.x, position.y, position.z),
+                                  (orientation.x, orientation.y, orientation.z, orientation.w))
 
 
 def check_frame(header, base_frame: str) -> None:

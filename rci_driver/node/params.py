@@ -10,14 +10,12 @@ ConfigError naming the parameter, its value and what is allowed.
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import yaml
 
 from rci_driver.client import validate
 from rci_driver.controllers.base import ParameterSpec as P
-from rci_driver.controllers.base import pose_matrix
 from rci_driver.errors import ArgumentError
 from rci_driver.spec import MODELS, load_spec
 
@@ -155,10 +153,8 @@ def _check_together(out: dict[str, Any], spec) -> None:
     """What one value's range cannot say: a unit TCP quaternion, a physical payload inertia
     (else the node would only fail at connect, with exit status 1 instead of 2)."""
     a = "at_connect."
-    xyz = SimpleNamespace(**dict(zip("xyz", out[a + "tcp.position"], strict=True)))
-    quat = SimpleNamespace(**dict(zip("xyzw", out[a + "tcp.orientation"], strict=True)))
     try:
-        pose_matrix(a + "tcp", xyz, quat)
+        validate.xyz_quat_pose(a + "tcp", out[a + "tcp.position"], out[a + "tcp.orientation"])
     except ArgumentError as e:
         raise ConfigError(f"parameter {e}") from None
     try:

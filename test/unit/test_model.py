@@ -7,14 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rci_driver.kinematics import (
-    IKError,
-    RobotModel,
-    is_valid_pose,
-    pose_problem,
-    pose_to_xyz_quat,
-    xyz_quat_to_pose,
-)
+from rci_driver.kinematics import IKError, RobotModel
 from rci_driver.spec import MODELS, load_spec
 
 pytestmark = pytest.mark.unit  # the fast tier: no sockets, no processes
@@ -134,7 +127,7 @@ def test_fk_at_zero_is_dh_product(robot):
     expected = dh_chain(robot.spec, q)[-1]
     np.testing.assert_allclose(robot.fk(q), expected, atol=1e-12)
     np.testing.assert_allclose(robot.flange_pose(q), expected, atol=1e-12)
-    # the manual's DH: the zero pose points straight up (Pro) or elbow forward (xMate3/7)
+    # the DH table in config/robots: the zero pose points up (Pro) or elbow forward (xMate3/7)
     s = robot.spec
     np.testing.assert_allclose(expected[:3, 3], [s.dh_a.sum(), 0.0, s.dh_d.sum()], atol=1e-12)
 
@@ -282,7 +275,7 @@ def test_closed_form_branches(model):
     qs.append(np.array([0.3, -0.4, 0.5, 0.7, 0.0, 0.2]))  # wrist singular
     for q_true in qs:
         T = r.flange_pose(q_true)
-        exact, _ = r._analytic_6(T, q_true)
+        exact, _ = r._ik.analytic_6(T, q_true)
         assert exact, q_true
         for q in exact:
             assert np.abs(r.pose_error(T, r.flange_pose(q))).max() < 1e-9
@@ -513,43 +506,3 @@ def test_forward_dynamics_external_wrench_against_pinocchio_fext(robot):
     np.testing.assert_allclose(robot.forward_dynamics(q, dq, tau, f), expected, atol=1e-9)
     with pytest.raises(ValueError, match="f_ext_base must be a 6-vector"):
         robot.forward_dynamics(q, dq, tau, np.zeros(3))
-
-
-# -- pose helpers ------------------------------------------------------------------------------
-
-
-def test_pose_validity_checker():
-    good = tool()
-    assert is_valid_pose(good) and pose_problem(good) is None
-    assert is_valid_pose(np.eye(4))
-    cases = {
-        "bottom row": lambda T: T.__setitem__((3, 2), 0.1),
-        "column norms": lambda T: T.__setitem__((slice(0, 3), 1), T[:3, 1] * 1.001),
-        "not orthogonal": lambda T: T.__setitem__((slice(0, 3), 1), (T[:3, 1] + 1e-3 * T[:3, 0])
-                                                  / np.linalg.norm(T[:3, 1] + 1e-3 * T[:3, 0])),
-        "reflection": lambda T: T.__setitem__((slice(0, 3), 2), -T[:3, 2]),
-        "NaN": lambda T: T.__setitem__((0, 3), np.nan),
-    }
-    for why, spoil in cases.items():
-        T = good.copy()
-        spoil(T)
-        assert not is_valid_pose(T), why
-        assert why in pose_problem(T)
-    assert "4x4" in pose_problem(np.eye(3))
-    # within the vendor's tolerance is still fine
-    T = good.copy()
-    T[3, 3] = 1.0 + 5e-6
-    assert is_valid_pose(T)
-
-
-def test_xyz_quat_round_trip():
-    T = tool()
-    xyz, quat = pose_to_xyz_quat(T)
-    assert quat.shape == (4,) and abs(np.linalg.norm(quat) - 1.0) < 1e-12
-    np.testing.assert_allclose(xyz_quat_to_pose(xyz, quat), T, atol=1e-12)
-    # ROS order (x, y, z, w): a quarter turn about z
-    Tz = xyz_quat_to_pose([1, 2, 3], [0, 0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
-    np.testing.assert_allclose(Tz[:3, :3], rz(math.pi / 2)[:3, :3], atol=1e-12)
-    np.testing.assert_allclose(xyz_quat_to_pose([0, 0, 0], [0, 0, 0, 2.0]), np.eye(4))
-    with pytest.raises(ValueError, match="quaternion"):
-        xyz_quat_to_pose([0, 0, 0], [0, 0, 0, 0])
