@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from rci_driver.kinematics import RobotModel
+from rci_driver.numeric import lag_gain as lowpass_alpha  # a continuous lag, sampled
 from rci_driver.protocol import DragSpace, DragType, FcFrameType
 from rci_driver.sim.options import SimOptions
 from rci_driver.spec import RobotSpec
@@ -39,13 +40,6 @@ class Mode(IntEnum):
     CARTESIAN_IMPEDANCE = 4
     TORQUE = 5
     DRAG = 6  # hand guiding: admittance on the external wrench, servo underneath
-
-
-def lowpass_alpha(cutoff_hz: float, dt: float) -> float:
-    """First-order low-pass gain per sample; >= 1000 Hz means no filtering (the RCI convention)."""
-    if cutoff_hz >= 1000.0:
-        return 1.0
-    return 1.0 - math.exp(-2.0 * math.pi * max(cutoff_hz, 0.0) * dt)
 
 
 class Physics:

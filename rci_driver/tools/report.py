@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from rci_driver import protocol as wire
+from rci_driver.numeric import latency_percentiles
 from rci_driver.recording import bagmeta, bagread
 from rci_driver.recording.writer import ROSOUT_TOPIC
 
@@ -195,8 +196,7 @@ def build(bag, out=None) -> Report:
     if answered.any():
         us = resp[answered] * 1e-3
         ax.hist(us, bins=100, log=True)
-        pct = dict(zip(("p50", "p99", "p99.9"), np.percentile(us, [50, 99, 99.9]), strict=True))
-        pct["max"] = float(us.max())
+        pct = dict(zip(("p50", "p99", "p99.9", "max"), latency_percentiles(us), strict=True))
         for name, v in pct.items():
             ax.axvline(v, color="red" if name == "max" else "black", lw=0.8, ls="--")
             ax.text(v, ax.get_ylim()[1], name, rotation=90, va="top", fontsize=7)

@@ -1,4 +1,4 @@
-"""Command shaping: whatever goes in, what comes out keeps to margin x the manual's limits.
+"""Command shaping: whatever goes in, what comes out keeps to margin x the robot's limits.
 
 Checked the way the controller checks: finite differences of consecutive outputs (velocity,
 acceleration, jerk; Cartesian as norms in the body and the space frame; torque and its rate),
@@ -239,7 +239,7 @@ def test_runs_into_the_soft_limits_stop_inside_them():
     np.testing.assert_allclose(out[-1], sh.q_max, atol=1e-12)
     passed = np.flatnonzero((out[3:] == ramp).all(axis=1))
     assert passed.size > 300  # it did follow the stream exactly, then braked in time
-    down = [sh.q_min - 1.0] * 4000  # and a step far below q_min (the manual's, less 1 deg)
+    down = [sh.q_min - 1.0] * 4000  # and a step far below q_min (the robot's, less 1 deg)
     sh.reset(out[-1])
     out2 = np.array([out[-1]] * 3 + [sh.shape(d).copy() for d in down])
     assert_safe(sh, out2)
@@ -555,13 +555,27 @@ def test_torque_is_clamped_rate_limited_and_held_to_zero():
         sh.shape([0, 0, 0, 0, math.nan, 0, 0])
 
 
+@pytest.mark.parametrize("kind", [JointShaper, CartesianShaper, TorqueShaper])
+def test_every_public_attribute_of_a_shaper_reads_after_reset(kind):
+    """A shaper offers only what it has: TorqueShaper once inherited velocity/acceleration
+    from the position shapers without their history, and reading them raised AttributeError."""
+    spec = load_spec("xMatePro7")
+    sh = kind(spec)
+    sh.reset(make_pose([0.4, 0.0, 0.5], [0.0, 0.0, 0.0]) if kind is CartesianShaper else
+             None if kind is TorqueShaper else np.zeros(spec.n))
+    names = [n for n in dir(type(sh)) if not n.startswith("_")]
+    for name in names:
+        getattr(sh, name)  # a property that raises fails the test here
+    assert ("velocity" in names) == (kind is not TorqueShaper)
+
+
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(segments=segments, model=st.sampled_from(MODELS), cutoff=st.sampled_from([1000.0, 80.0]),
        seed=st.integers(0, 2**16))
 def test_fast_pass_decides_as_the_numpy_path(segments, model, cutoff, seed):
-    """JointShaper's float fast path (_PassStream) must send exactly what the general path
+    """JointShaper's float fast path (PassStream) must send exactly what the general path
     sends, cycle by cycle, through steps, holds, lost cycles, near-limit runs and reads."""
-    import rci_driver.shaping as shaping
+    import rci_driver.shaping.joint as shaping  # where JointShaper reads FAST_PASS
 
     spec = load_spec(model)
     cfg = ShapingConfig(cutoff_hz=cutoff)
