@@ -13,7 +13,9 @@ SLOWDOWN_TRIES times, each with a SLOWDOWN_MARGIN to spare) until it fits.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -28,6 +30,8 @@ JOINT_SPEED_SHARE = 0.9  # of dq_max / ddq_max that a Cartesian move's joints ma
 PATH_SAMPLES = 60  # IK points along a Cartesian path
 SLOWDOWN_TRIES = 5
 SLOWDOWN_MARGIN = 1.05
+
+Generator = TypeVar("Generator", JointMotionGenerator, CartesianMotionGenerator)
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,20 @@ def _slower(speed: SpeedFactor, ratio: float, why: str) -> SpeedFactor:
     return SpeedFactor(lowered)
 
 
+def _fastest_that_fits(speed: SpeedFactor, build: Callable[[SpeedFactor], Generator],
+                       ratio_of: Callable[[Generator], float], why: str
+                       ) -> tuple[SpeedFactor, Generator]:
+    """The started generator at the highest speed found (at most `speed`) at which
+    ratio_of(generator), the peak over the other space's limit, is at most 1."""
+    for _ in range(SLOWDOWN_TRIES):
+        generator = build(speed)
+        ratio = ratio_of(generator)
+        if ratio <= 1.0:
+            return speed, generator
+        speed = _slower(speed, ratio, why)
+    return speed, build(speed)
+
+
 def _tcp_speed_ratio(model: RobotModel, generator: JointMotionGenerator) -> float:
     """The planned path's peak TCP speed over TCP_SPEED_SHARE of dp_max (translation, rotation)."""
     limit = TCP_SPEED_SHARE * model.spec.dp_max
@@ -63,18 +81,15 @@ def _tcp_speed_ratio(model: RobotModel, generator: JointMotionGenerator) -> floa
 def plan_joint_move(model: RobotModel, q_start, q_goal, speed_factor) -> MovePlan:
     """The joint move from q_start (at rest) to q_goal; `model` includes the TCP. ValueError
     (ArgumentError for the speed factor) if the goal or the speed factor is refused."""
-    spec = model.spec
-    speed = SpeedFactor(speed_factor)
-    for _ in range(SLOWDOWN_TRIES):
-        generator = JointMotionGenerator(spec, speed, q_goal)
+
+    def build(speed: SpeedFactor) -> JointMotionGenerator:
+        generator = JointMotionGenerator(model.spec, speed, q_goal)
         generator.start(q_start)
-        ratio = _tcp_speed_ratio(model, generator)
-        if ratio <= 1.0:
-            break
-        speed = _slower(speed, ratio, "the TCP inside its velocity limit")
-    else:
-        generator = JointMotionGenerator(spec, speed, q_goal)
-        generator.start(q_start)
+        return generator
+
+    speed, generator = _fastest_that_fits(
+        SpeedFactor(speed_factor), build, lambda g: _tcp_speed_ratio(model, g),
+        "the TCP inside its velocity limit")
     return MovePlan(generator.q_goal, speed, generator.duration)
 
 
@@ -105,24 +120,24 @@ def plan_cartesian_move(model: RobotModel, q_start, pose_goal, speed_factor,
         raise ArgumentError(name, "pose", "a reachable pose",
                             detail=f"is not reachable: {e}") from None
     start = model.fk(q_start)
-    generator = CartesianMotionGenerator(spec, speed, goal)
-    generator.start(start)
-    if generator.duration == 0.0:
+
+    def build(speed: SpeedFactor) -> CartesianMotionGenerator:
+        generator = CartesianMotionGenerator(spec, speed, goal)
+        generator.start(start)
+        return generator
+
+    path = build(speed)
+    if path.duration == 0.0:
         return MovePlan(goal, speed, 0.0, psi)
-    d1, d2 = _path_derivatives(model, q_start, generator, psi)
+    d1, d2 = _path_derivatives(model, q_start, path, psi)
     vmax, amax = JOINT_SPEED_SHARE * spec.dq_max, JOINT_SPEED_SHARE * spec.ddq_max
-    for attempt in range(SLOWDOWN_TRIES):
-        if attempt:
-            generator = CartesianMotionGenerator(spec, speed, goal)
-            generator.start(start)
+
+    def joint_rate_ratio(generator: CartesianMotionGenerator) -> float:
         sv, sa = generator.path_rate_limits  # q' s' and q'' s'^2 + q' s'' must fit
         rv = float((np.abs(d1) * sv / vmax).max())
         ra = float(((np.abs(d2) * sv**2 + np.abs(d1) * sa) / amax).max())
-        ratio = max(rv, math.sqrt(ra))
-        if ratio <= 1.0:
-            break
-        speed = _slower(speed, ratio, "the joints inside their limits")
-    else:
-        generator = CartesianMotionGenerator(spec, speed, goal)
-        generator.start(start)
+        return max(rv, math.sqrt(ra))
+
+    speed, generator = _fastest_that_fits(speed, build, joint_rate_ratio,
+                                          "the joints inside their limits")
     return MovePlan(goal, speed, generator.duration, psi)
