@@ -10,13 +10,11 @@ and index. The folder owns the shaping config (config), the controller's finite 
 protocol, kinematics and motion.
 """
 
-from rci_driver.numeric import lowpass_gain
 from rci_driver.shaping.cartesian import CartesianShaper
 from rci_driver.shaping.config import ShapingConfig, ShapingError
-from rci_driver.shaping.differences import MAX_CYCLES, check_cycles, stop_offset
 from rci_driver.shaping.joint import JointShaper
 from rci_driver.shaping.machine import MODES
 from rci_driver.shaping.torque import TorqueShaper
 
-__all__ = ["MAX_CYCLES", "MODES", "CartesianShaper", "JointShaper", "ShapingConfig",
-           "ShapingError", "TorqueShaper", "check_cycles", "lowpass_gain", "stop_offset"]
+__all__ = ["MODES", "CartesianShaper", "JointShaper", "ShapingConfig", "ShapingError",
+           "TorqueShaper"]

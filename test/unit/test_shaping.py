@@ -17,13 +17,13 @@ from limit_checks import TOL, fd_ratios, make_pose, pose_fd_ratios
 
 from rci_driver.kinematics import RobotModel
 from rci_driver.motion import JointMotionGenerator
+from rci_driver.numeric import lowpass_gain
 from rci_driver.shaping import (
     CartesianShaper,
     JointShaper,
     ShapingConfig,
     ShapingError,
     TorqueShaper,
-    lowpass_gain,
 )
 from rci_driver.sim.limits import CommandChecks
 from rci_driver.spec import MODELS, load_spec
@@ -173,7 +173,7 @@ def test_feasible_stream_passes_unchanged_and_the_filter_is_the_vendors():
 
 
 def test_a_first_order_lowpass_never_enlarges_finite_differences():
-    """Why filtering after the rate limiter would also be safe (see the module docstring)."""
+    """Why filtering after the rate limiter would also be safe (rci_driver.shaping.machine)."""
     spec = load_spec("xMatePro7")
     gen = JointMotionGenerator(spec, 1.0, 0.7 * spec.q_max)
     gen.start(0.7 * spec.q_min)
