@@ -88,8 +88,9 @@ class CartesianPose(ControllerPlugin):
     motion_mode = wire.StartMotionMode.CARTESIAN_POSITION
     kind = OutputKind.CARTESIAN
     parameters = {
-        "speed_factor": ParameterSpec(float, 0.3, 0.01, 1.0, "share of the Cartesian velocity, "
-                                      "acceleration and jerk limits used to reach targets"),
+        "speed_factor": ParameterSpec(float, 0.3, SpeedFactor.MIN, SpeedFactor.MAX, "share of the "
+                                      "Cartesian velocity, acceleration and jerk limits used to "
+                                      "reach targets"),
     }
 
     def __init__(self, spec, params, setpoint) -> None:

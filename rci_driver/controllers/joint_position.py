@@ -23,7 +23,7 @@ from rci_driver.controllers.base import (
     joint_positions,
 )
 from rci_driver.errors import ArgumentError
-from rci_driver.motion import OnlineJointTarget, cycles_of
+from rci_driver.motion import OnlineJointTarget, SpeedFactor, cycles_of
 from rci_driver.realtime.loop import OutputKind
 
 MAX_TRAJECTORY_S = 600.0
@@ -74,8 +74,9 @@ class JointPosition(ControllerPlugin):
     motion_mode = wire.StartMotionMode.JOINT_POSITION
     kind = OutputKind.JOINT
     parameters = {
-        "speed_factor": ParameterSpec(float, 0.5, 0.01, 1.0, "share of the model's velocity, "
-                                      "acceleration and jerk limits used to reach targets"),
+        "speed_factor": ParameterSpec(float, 0.5, SpeedFactor.MIN, SpeedFactor.MAX, "share of the "
+                                      "model's velocity, acceleration and jerk limits used to "
+                                      "reach targets"),
         "trajectory_rate": ParameterSpec(float, 100.0, 1.0, 1000.0, "rate at which a "
                                          "JointTrajectory is sampled into targets", unit="Hz"),
     }
