@@ -2,6 +2,15 @@
 loopback, a ROS_DOMAIN_ID of this session's own and the venv as AMENT_PREFIX_PATH.
 
 Set at import, before any test module imports rclpy, so in-process nodes get it too.
+
+The tree, by layer (each folder's conftest.py says what it tests and against what):
+unit/ (no sockets, no processes: `pytest -m unit`), sim/ (the simulated controller over its
+own sockets), client/ (links, Robot, the Python API's loop against the simulator), node/ (the
+ROS 2 node as a process), faults/ (faults injected into the real processes, bad input, fuzzing),
+recording/ (the session bag), package/ (the build, the interfaces, the docs' examples).
+Shared helpers sit here at the top: helpers (poll_until, sim_fixture, ports, the ROS env),
+node_harness (the node rig and rig_fixture), node_calls, fault_support, fuzz_support,
+limit_checks, raw_server, sim_client, vendor_client, plugins/ (controller plugins for tests).
 """
 
 from __future__ import annotations

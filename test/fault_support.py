@@ -9,48 +9,42 @@ does not trip a test about something else; the bursts and delays are chosen arou
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
-from node_calls import status, switch, wait_for
-from node_harness import NodeUnderTest
+from node_calls import PARAMS as NODE_PARAMS
+from node_calls import reset, status, switch, wait_for
+from node_harness import NodeUnderTest, rig_fixture, start_rig
 from std_srvs.srv import Trigger
 
 from rci_msgs import msg as M
 from rci_msgs import srv as S
 
 __all__ = ["LOSS_THRESHOLD", "PARAMS", "Trigger", "M", "S", "status", "switch", "wait_for",
-           "make_rig", "reset", "since", "diagnostic", "wait_diagnostic", "failed_state", "recover"]
+           "make_rig", "fault_rig", "reset", "since", "diagnostic", "wait_diagnostic",
+           "failed_state", "recover"]
 
 LOSS_THRESHOLD = 50
-PARAMS = {"realtime.priority": 70, "diagnostics_rate": 5.0, "io_rate": 10.0,
-          "controllers.joint_position.speed_factor": 0.3}
+PARAMS = {**NODE_PARAMS, "io_rate": 10.0}
+# what every fault rig records: the tests read failures, diagnostics and states from these
+RECORDED = {"controller_state": (M.ControllerState, "controller_state"),
+            "diagnostics": (DiagnosticArray, "diagnostics"),
+            "robot_state": (M.RobotState, "robot_state")}
+
+
+def fault_options(**kw) -> dict:
+    """NodeUnderTest arguments of a fault rig: PARAMS, LOSS_THRESHOLD and RECORDED, with the
+    caller's params and recorders added."""
+    return {"model": "xMatePro7", "loss_threshold": LOSS_THRESHOLD, **kw,
+            "params": {**PARAMS, **kw.get("params", {})},
+            "record": {**RECORDED, **kw.get("record", {})}}
 
 
 def make_rig(**kw) -> NodeUnderTest:
-    """A started rig that records controller_state, diagnostics and robot_state."""
-    params = {**PARAMS, **kw.pop("params", {})}
-    rig = NodeUnderTest("xMatePro7", params=params, loss_threshold=LOSS_THRESHOLD, **kw)
-    rig.start()
-    watch(rig)
-    return rig
+    """A started fault rig (see fault_options)."""
+    return start_rig(**fault_options(**kw))
 
 
-def watch(rig: NodeUnderTest) -> None:
-    rig.controller_state = rig.record(M.ControllerState, "controller_state")
-    rig.diagnostics = rig.record(DiagnosticArray, "diagnostics")
-    rig.robot_state = rig.record(M.RobotState, "robot_state")
-
-
-def reset(rig: NodeUnderTest) -> None:
-    """No controller, no errors, no faults, motors on, the initial pose."""
-    try:
-        rig.call(Trigger, "stop_move")
-    except TimeoutError as e:
-        raise AssertionError(f"{e}; node output:\n{rig.output()[-3000:]}") from None
-    rig.sim.control.release_estop()
-    rig.sim.control.reset(motors_on=True)
-    wait_for(lambda s: not s["errors"] and s["motor_on"], rig)
-    for name in ("controller_state", "diagnostics", "robot_state"):
-        if hasattr(rig, name):
-            getattr(rig, name).clear()
+def fault_rig(**kw):
+    """The module's fault rig as a fixture (rig_fixture of fault_options)."""
+    return rig_fixture(**fault_options(**kw))
 
 
 def since(recorder):

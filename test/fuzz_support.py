@@ -104,7 +104,7 @@ def sample_reply(rng: random.Random, command: wire.Command, command_id: int) -> 
 
 
 # ---------------------------------------------------------------------------------------------
-# Oracles (from rci-wire.md, independent of wire.py's code)
+# Oracles: the wire format's rules written out again, independently of the protocol package
 
 
 def state_problem(data: bytes) -> str | None:

@@ -1,6 +1,7 @@
 """The simulator and the driver node as separate processes, and an rclpy client to talk to them.
 
-Used by test_node*.py and bench/bench_node.py. The node runs `python -m rci_driver.node` with the
+Used by the node, fault and recording tests (through `rig_fixture`, the one factory of their
+rig fixtures) and by bench/bench_node.py. The node runs `python -m rci_driver.node` with the
 session's DDS environment (loopback profile, own domain); the external test plugins
 (test/plugins) are put on its PYTHONPATH together with a generated dist-info holding their entry
 points, so nothing is installed into the venv.
@@ -17,7 +18,9 @@ import threading
 import time
 import tomllib
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from helpers import REPO, ros_env
 
@@ -270,3 +273,50 @@ def wait_future(fut, timeout: float, what: str = "future"):
     if not done.wait(timeout):
         raise TimeoutError(f"{what}: no response in {timeout} s")
     return fut.result()
+
+
+def start_rig(model: str = "xMatePro7", record: dict[str, tuple[Any, str]] | None = None,
+              **options) -> NodeUnderTest:
+    """A started NodeUnderTest(model, **options) with a Recorder attribute per `record` entry
+    (`{"link": (LinkStatistics, "link_statistics")}` -> rig.link); stopped again if it does not
+    come up, so no simulator or node outlives a failed start."""
+    rig = NodeUnderTest(model, **options)
+    try:
+        rig.start()
+        for name, (msg_type, topic) in (record or {}).items():
+            setattr(rig, name, rig.record(msg_type, topic))
+    except BaseException:
+        rig.stop()
+        raise
+    return rig
+
+
+def stop_rig(rig: NodeUnderTest) -> None:
+    """Stop the rig as Ctrl-C does; the node must exit with 0 (its output is the message)."""
+    rc = rig.stop()
+    assert rc == 0, f"the node exited with {rc}:\n{rig.output()}"
+
+
+def rig_fixture(model: str = "xMatePro7", *, scope: str = "module",
+                vary: tuple[str, Sequence] | None = None,
+                record: dict[str, tuple[Any, str]] | None = None, **options):
+    """A pytest fixture yielding a started rig (start_rig(model, record, **options)), stopped
+    after its scope with the node's exit code checked: `rig = rig_fixture(params=PARAMS)`.
+
+    `vary=("command_policy", ["arrival", "first-per-id"])` runs every test using it once per
+    value, the value given as that NodeUnderTest argument; ids are the values."""
+    import pytest
+
+    values = None if vary is None else list(vary[1])
+
+    @pytest.fixture(scope=scope, params=values, ids=None if values is None else
+                    [str(v) for v in values])
+    def rig(request):
+        kw: dict[str, Any] = {"model": model, "record": record, **options}
+        if vary is not None:
+            kw[vary[0]] = request.param
+        started = start_rig(**kw)
+        yield started
+        stop_rig(started)
+
+    return rig

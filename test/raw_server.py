@@ -42,6 +42,11 @@ class RawServer:
             self.error = e
 
     def close(self) -> None:
+        """Close the listener; raise what the test's script raised. An OSError is the
+        connection's (the client closed or reset it, or the listener closed under accept) and
+        part of the scenarios; anything else is a broken script, which must fail the test."""
         self.sock.close()
         self._thread.join(2)
+        if self.error is not None and not isinstance(self.error, OSError):
+            raise AssertionError(f"the raw server's script raised {self.error!r}") from self.error
 

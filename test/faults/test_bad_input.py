@@ -13,18 +13,17 @@ import math
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from helpers import loopback_address
-from node_harness import NodeUnderTest, format_param
+from helpers import loopback_address, poll_until
+from node_harness import format_param, rig_fixture
 
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import Pose  # noqa: E402
-from node_calls import action  # noqa: E402
+from node_calls import action, status  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from rci_driver import protocol as wire  # noqa: E402
@@ -40,19 +39,9 @@ NAN, INF = math.nan, math.inf
 READ_ONLY = {"GET_MOTOR_STATE", "GET_SAFETY_STOP_STATE", "GET_DI_STATE"}
 
 
-@pytest.fixture(scope="module")
-def rig():
-    # io_rate 0: no TCP polling, so the simulator only counts what a service sends
-    rig = NodeUnderTest("xMatePro7", params={"realtime.priority": 70, "io_rate": 0.0,
-                                             "diagnostics_rate": 5.0}, plugins=False,
-                         loss_threshold=500)  # a busy machine must not end the motion
-    rig.start()
-    yield rig
-    assert rig.stop() == 0, rig.output()
-
-
-def status(rig) -> dict:
-    return rig.sim.control.status()
+# io_rate 0: no TCP polling, so the simulator only counts what a service sends
+rig = rig_fixture(params={"realtime.priority": 70, "io_rate": 0.0, "diagnostics_rate": 5.0},
+                  plugins=False, loss_threshold=500)  # a busy machine must not end the motion
 
 
 def pose(xyz=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)) -> Pose:
@@ -249,16 +238,15 @@ def quiet(rig) -> tuple[dict, dict]:
 
 
 def test_tables_cover_every_service_the_node_offers(rig):
-    deadline = time.monotonic() + 10.0
-    while True:
-        offered = {n.rsplit("/", 1)[1] for n, _ in rig.client.get_service_names_and_types()
-                   if n.startswith(f"{rig.node_name}/") and "parameter" not in n
-                   and "_action" not in n and "type_description" not in n}
-        if len(offered) > 20 or time.monotonic() > deadline:
-            break
-        time.sleep(0.2)
+    def offered() -> set[str]:
+        return {n.rsplit("/", 1)[1] for n, _ in rig.client.get_service_names_and_types()
+                if n.startswith(f"{rig.node_name}/") and "parameter" not in n
+                and "_action" not in n and "type_description" not in n}
+
     tables = {t[0] for t in BAD + WHILE_RUNNING + MOTORS_OFF} | NO_INPUT
-    assert offered == tables, (offered - tables, tables - offered)
+    # discovery brings the services one by one: wait until the sets agree, or show the difference
+    poll_until(lambda: offered() == tables, 10.0, "the node's services to be the tables'",
+               interval=0.2, detail=lambda: (offered() - tables, tables - offered()))
     assert {t[1] for t in GOALS_BAD} == {"move_joints", "move_cartesian"}
 
 

@@ -19,25 +19,20 @@ from fault_support import (  # noqa: E402
     LOSS_THRESHOLD,
     M,
     failed_state,
-    make_rig,
+    fault_rig,
     recover,
     reset,
     since,
     status,
     switch,
     wait_diagnostic,
+    wait_for,
 )
 
 BIT19 = "kInstabilityDetection"
 
 
-@pytest.fixture(scope="module")
-def rig():
-    rig = make_rig()
-    rig.link = rig.record(M.LinkStatistics, "link_statistics")
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = fault_rig(record={"link": (M.LinkStatistics, "link_statistics")})
 
 
 @pytest.fixture(autouse=True)
@@ -65,7 +60,7 @@ def still_moving(rig) -> dict:
 @pytest.mark.parametrize("rate,level", [(0.01, 0), (0.05, 1), (0.20, 2)])
 def test_random_loss_below_the_threshold(rig, rate, level):
     rig.sim.control.set_packet_loss(rate, seed=7, direction="both")
-    time.sleep(1.5)
+    time.sleep(1.5)  # the scenario: 1500 cycles under loss (the bounds below count on them)
     s = still_moving(rig)
     missed = s["counters"]["missed_cycles"]
     # both directions lose; on a busy machine a few dozen cycles are missed without loss too
@@ -84,13 +79,14 @@ def test_random_loss_below_the_threshold(rig, rate, level):
 def test_burst_shorter_than_the_threshold(rig):
     n = LOSS_THRESHOLD - 20
     rig.sim.control.loss_burst(n, direction="state")
-    time.sleep(0.5)
+    wait_for(lambda s: s["faults"]["state"]["burst_remaining"] == 0, rig, what="the burst's end")
     s = still_moving(rig)
     assert s["faults"]["state"]["dropped"] == n
     ls = rig.link.wait(lambda m: m.longest_miss_run >= n)
     assert ls.longest_miss_run < LOSS_THRESHOLD
     rig.sim.control.loss_burst(n, direction="command")
-    time.sleep(0.5)
+    wait_for(lambda s: s["faults"]["command"]["burst_remaining"] == 0
+             and s["counters"]["longest_miss_run"] >= n, rig, what="the burst's end, counted")
     s = still_moving(rig)
     assert n <= s["counters"]["longest_miss_run"] < LOSS_THRESHOLD
 
@@ -112,7 +108,7 @@ def test_beyond_the_threshold_bit19_named_held_recovered(rig, fault):
     wait_diagnostic(rig, "robot", lambda lvl, msg, v: lvl == 2 and BIT19 in msg)
     assert rig.proc.poll() is None
     recover(rig, restored="test_sine")
-    time.sleep(0.3)
+    time.sleep(0.3)  # the scenario: the recovered motion runs a while
     still_moving(rig)
 
 
@@ -131,7 +127,7 @@ def test_delay_duplicates_reordering_below_the_threshold(rig, fault):
         c.set_duplicate_rate(0.2, direction="both")
     else:
         c.set_reorder_rate(0.2, direction="both")
-    time.sleep(1.0)
+    time.sleep(1.0)  # the scenario: 1000 cycles under the fault
     s = still_moving(rig)
     faults = s["faults"]
     if fault == "delay":

@@ -19,6 +19,7 @@ from fault_support import (  # noqa: E402
     S,
     Trigger,
     failed_state,
+    fault_rig,
     make_rig,
     recover,
     reset,
@@ -34,12 +35,7 @@ from rci_driver.spec import load_spec  # noqa: E402
 SPEC = load_spec("xMatePro7")
 
 
-@pytest.fixture(scope="module")
-def rig():
-    rig = make_rig()
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = fault_rig()
 
 
 @pytest.fixture(autouse=True)
@@ -71,7 +67,7 @@ def test_tcp_dropped_while_moving_reconnects_and_the_motion_goes_on(rig):
 def test_tcp_dropped_when_idle_first_call_says_so_then_it_reconnects(rig):
     assert rig.set_params(io_rate=0.0)[0].successful  # nothing polls: a service finds out
     try:
-        time.sleep(0.3)
+        time.sleep(0.3)  # a poll already under way ends (nothing tells when; the period is 0.1 s)
         before = status(rig)["counters"]["tcp_connections"]
         assert rig.sim.control.drop_tcp()
         r = rig.call(S.GetMotorState, "get_motor_state")

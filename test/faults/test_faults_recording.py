@@ -34,24 +34,29 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
     try:
         reset(rig)
         switch(rig, "test_sine")
-        time.sleep(0.5)
+        time.sleep(0.5)  # the scenario: the bag holds half a second of motion before the faults
         t_first = time.time()
         rig.sim.control.loss_burst(LOSS_THRESHOLD * 3, direction="command")
         failed_state(rig, "test_sine")
         recover(rig, restored="test_sine")
         rig.sim.control.loss_burst(30, direction="state")  # lost on the way: not recorded
-        time.sleep(0.3)
+        wait_for(lambda s: s["faults"]["state"]["burst_remaining"] == 0, rig,
+                 what="the state burst's end")
+        time.sleep(0.3)  # the scenario: the motion runs on between the faults
+        connections = status(rig)["counters"]["tcp_connections"]
         rig.sim.control.drop_tcp()
-        time.sleep(0.5)
+        wait_for(lambda s: s["counters"]["tcp_connections"] > connections, rig,
+                 what="the node's new TCP connection")
+        time.sleep(0.5)  # as above
         rig.sim.control.estop("ESTOP")
         failed_state(rig, "test_sine")
         rig.sim.control.release_estop()
         recover(rig, restored="test_sine")
         assert rig.call(Trigger, "stop_move").success
         rig.sim.control.pause_stream(0.4)  # idle: nothing sent, nothing recorded
-        wait_for(lambda s: not s["stream_paused"], rig)
+        wait_for(lambda s: not s["stream_paused"], rig, what="the pause's end")
         t_last = time.time()
-        time.sleep(0.5)
+        time.sleep(0.5)  # the scenario: the bag goes on half a second past the last event
         st = status(rig)
     finally:
         assert rig.stop() == 0, rig.output()[-3000:]

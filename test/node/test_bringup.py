@@ -14,11 +14,10 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 
 import numpy as np
 import pytest
-from helpers import REPO, ros_env
+from helpers import REPO, poll_until, ros_env
 from node_harness import wait_future
 
 rclpy = pytest.importorskip("rclpy")
@@ -96,15 +95,17 @@ def client():
 
 
 def wait_until(predicate, timeout: float, what: str, procs=()):
-    deadline = time.monotonic() + timeout
-    while not (out := predicate()):
+    """predicate()'s first truthy value; an AssertionError with its output if a bringup in
+    `procs` exits meanwhile."""
+    def holds():
+        if out := predicate():
+            return out
         for p in procs:
             if p.proc.poll() is not None:
                 raise AssertionError(f"bringup exited ({p.proc.returncode}):\n{p.output()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
-    return out
+        return None
+
+    return poll_until(holds, timeout, what, interval=0.05)
 
 
 def latest(node, msg_type, topic, qos=10):

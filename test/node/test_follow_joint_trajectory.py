@@ -6,11 +6,11 @@ interface), a subset of joints in another order, cancel, preemption; and the spl
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest, wait_future
+from helpers import poll_until
+from node_harness import rig_fixture, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("control_msgs")
@@ -19,6 +19,7 @@ from action_msgs.msg import GoalStatus  # noqa: E402
 from builtin_interfaces.msg import Duration  # noqa: E402
 from control_msgs.action import FollowJointTrajectory as FJT  # noqa: E402
 from control_msgs.msg import JointTolerance  # noqa: E402
+from node_calls import reset  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectoryPoint  # noqa: E402
 
@@ -33,19 +34,11 @@ R = FJT.Result
 PATH_BOUND = 5e-3  # rad, per cycle (see the 10-point test)
 
 
-@pytest.fixture(scope="module")
-def rig():
-    rig = NodeUnderTest("xMatePro7", params=PARAMS, loss_threshold=200)
-    rig.start()
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = rig_fixture(params=PARAMS, loss_threshold=200)
 
 
 @pytest.fixture(autouse=True)
 def fresh(rig):
-    from fault_support import reset
-
     reset(rig)
     rig.sim.control.clear_external_force()
     yield
@@ -119,10 +112,8 @@ def one_joint(rig, j: int, delta: float, T: float, points: int = 4):
 
 def moved(rig, j: int, q0: np.ndarray, by: float, timeout: float = 10.0) -> None:
     """Wait until joint j is `by` rad away from q0 (how far into the motion, not a sleep)."""
-    deadline = time.monotonic() + timeout
-    while abs(q_now(rig)[j] - q0[j]) < by:
-        assert time.monotonic() < deadline, f"joint {j + 1} did not move {by} rad"
-        time.sleep(0.01)
+    poll_until(lambda: abs(q_now(rig)[j] - q0[j]) >= by, timeout,
+               f"joint {j + 1} to move {by} rad")
 
 
 def no_tcp_commands(rig):
@@ -358,7 +349,8 @@ def test_a_new_goal_replaces_the_running_one_smoothly(rig):
     assert st2 == GoalStatus.STATUS_SUCCEEDED, res2.error_string
     assert abs(q_now(rig)[0] - back[0]) < 2e-3
     cs = rig.sim.control.status()
-    # the simulator checks every command's acceleration and jerk against the manual's limits
+    # the simulator checks every command's acceleration and jerk against the robot's limits
+    # (config/robots)
     assert not cs["errors"], cs["last_error"]
     # no jump at the switch: the measured joint 1 velocity (joint_states, 500 Hz) changes by
     # less between two messages than the acceleration limit allows in 10 ms

@@ -13,12 +13,14 @@ import time
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest, format_param
+from helpers import poll_until
+from node_harness import format_param, rig_fixture, start_rig, stop_rig
 
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from node_calls import status  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -35,17 +37,7 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      reliability=ReliabilityPolicy.RELIABLE)
 
 
-@pytest.fixture(scope="module")
-def rig():
-    rig = NodeUnderTest("xMatePro7", params={"realtime.priority": 0, **RATES}, plugins=False)
-    rig.start()
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
-
-
-def status(rig) -> dict:
-    return rig.sim.control.status()
+rig = rig_fixture(params={"realtime.priority": 0, **RATES}, plugins=False)
 
 
 def pose(xyz=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
@@ -73,7 +65,7 @@ def test_state_topics_content_and_rate(rig):
         r.wait(timeout=10.0)
     for r in topics.values():
         r.clear()
-    time.sleep(2.0)
+    time.sleep(2.0)  # the measuring window of the rates
     st = status(rig)
     counts = {k: len(r.messages) for k, r in topics.items()}
     for name, rate in (("joint_states", 250), ("robot_state", 100), ("wrench", 50),
@@ -185,7 +177,7 @@ def test_publish_rate_changes_at_run_time(rig):
         rec = rig.record(PoseStamped, "/tcp_pose")
         rec.wait(timeout=3.0)
         rec.clear()
-        time.sleep(1.2)
+        time.sleep(1.2)  # the measuring window of the rate
         assert 3 <= len(rec.messages) <= 8
         bad = rig.set_params(tcp_pose_rate=5000.0)
         assert not bad[0].successful and "tcp_pose_rate" in bad[0].reason
@@ -285,7 +277,7 @@ def _quiet_tcp(rig):
     """Stop the node's TCP polling, so that the simulator's request counter only moves for what
     a service sends."""
     assert rig.set_params(io_rate=0.0)[0].successful
-    time.sleep(0.3)
+    time.sleep(0.3)  # a poll already under way ends (nothing tells when; the period is 0.1 s)
 
 
 BAD = [
@@ -358,13 +350,11 @@ def test_refusals_by_robot_state(rig):
 def test_reboot_and_reconnect(rig):
     r = rig.call(Trigger, "reboot_robot")
     assert r.success, r.message
-    deadline = time.monotonic() + 15.0
-    while True:  # the node reconnects TCP once the controller listens again
-        r = rig.call(S.GetMotorState, "get_motor_state")
-        if r.success:
-            break
-        assert time.monotonic() < deadline, r.message
-        time.sleep(0.5)
+    # the node reconnects TCP once the controller listens again
+    replies = []
+    poll_until(lambda: replies.append(rig.call(S.GetMotorState, "get_motor_state")) or
+               replies[-1].success, 15.0, "get_motor_state to succeed after the reboot",
+               interval=0.5, detail=lambda: replies[-1].message)
     js = rig.record(JointState, "/joint_states")
     js.wait(timeout=5.0)
 
@@ -387,21 +377,17 @@ def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
 
 
 def test_at_connect_settings_are_applied():
-    rig = NodeUnderTest("xMatePro7", plugins=False, loss_threshold=200, params={
+    rig = start_rig("xMatePro7", plugins=False, loss_threshold=200, params={
         "realtime.priority": 70, "at_connect.collision.apply": True,
         "at_connect.collision.thresholds": [15.0] * 7, "at_connect.tcp.apply": True,
         "at_connect.tcp.position": [0.0, 0.0, 0.2], "at_connect.filters.apply": True,
         "at_connect.filters.joint_position_hz": 300.0, "joint_prefix": "arm_",
         "motor_power_at_start": True, "controller": "joint_position"}, namespace="/second")
-    rig.start()
     try:
         # the node connects (and configures the controller) from its IO thread, after start
-        deadline = time.monotonic() + 10.0
-        while True:
-            s = rig.sim.control.status()["settings"]
-            if s["filters_hz"]["joint_position"] == 300.0 or time.monotonic() > deadline:
-                break
-            time.sleep(0.05)
+        poll_until(lambda: rig.sim.control.status()["settings"]["filters_hz"]["joint_position"]
+                   == 300.0, 10.0, "the at_connect filter setting applied", interval=0.05)
+        s = rig.sim.control.status()["settings"]
         assert np.allclose(s["collision_thresholds"], 15.0)
         assert abs(np.reshape(s["tcp"], (4, 4))[2, 3] - 0.2) < 1e-9
         assert s["filters_hz"]["joint_position"] == 300.0
@@ -417,4 +403,4 @@ def test_at_connect_settings_are_applied():
         st = rig.sim.control.status()
         assert not st["motor_on"] and not st["moving"] and not st["errors"]
     finally:
-        assert rig.stop() == 0
+        stop_rig(rig)

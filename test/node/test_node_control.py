@@ -10,12 +10,23 @@ import time
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest
+from helpers import poll_until
+from node_harness import rig_fixture
 
 rclpy = pytest.importorskip("rclpy")
 
 from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
-from node_calls import PARAMS, action, pose_msg, status, switch, tcp, wait_for  # noqa: E402, F401
+from node_calls import (  # noqa: E402
+    PARAMS,
+    action,
+    pose_msg,
+    reset,
+    status,
+    switch,
+    tcp,
+    wait_for,
+    wait_subscribed,
+)
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
@@ -24,43 +35,22 @@ from rci_msgs import msg as M  # noqa: E402
 from rci_msgs import srv as S  # noqa: E402
 from rci_msgs.action import MoveCartesian, MoveJoints  # noqa: E402
 
-
-@pytest.fixture(scope="module")
-def rig():
-    rig = NodeUnderTest("xMatePro7", params=PARAMS, loss_threshold=200)
-    rig.start()
-    rig.controller_state = rig.record(M.ControllerState, "controller_state")
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = rig_fixture(params=PARAMS, loss_threshold=200,
+                  record={"controller_state": (M.ControllerState, "controller_state")})
 
 
 @pytest.fixture(autouse=True)
 def fresh(rig):
     """Each test starts with no controller, no errors, motors on, the initial pose."""
-    from fault_support import reset
-
     reset(rig)
     yield
 
 
-
-
-
-
-
-
-
-
 def wait_progress(feedback: list, timeout: float = 2.0) -> None:
     """The last feedback (progress 1.0) may arrive just after the result (another topic)."""
-    deadline = time.monotonic() + timeout
-    while not (feedback and feedback[-1].progress == 1.0) and time.monotonic() < deadline:
-        time.sleep(0.01)
-
-
-
-
+    poll_until(lambda: feedback and feedback[-1].progress == 1.0, timeout,
+               "the feedback with progress 1.0",
+               detail=lambda: f"progress {[f.progress for f in feedback][-5:]}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -163,7 +153,7 @@ def test_every_builtin_controller_switched_while_moving(rig):
     pub_ci = rig.publisher(PoseStamped, "~/cartesian_impedance/command")
     pub_cw = rig.publisher(WrenchStamped, "~/cartesian_impedance/wrench")
     pub_jt = rig.publisher(Float64MultiArray, "~/joint_torque/command")
-    time.sleep(0.5)  # discovery
+    wait_subscribed(pub_jp, pub_ji, pub_cp, pub_ci, pub_cw, pub_jt)
 
     r = switch(rig, "joint_position")
     assert "started joint_position (StartMove JOINT_POSITION" in r.message
@@ -175,7 +165,7 @@ def test_every_builtin_controller_switched_while_moving(rig):
 
     r = switch(rig, "test_sine")  # external plugin, same modes: no stop
     assert r.previous == "joint_position" and "handed over" in r.message, r.message
-    time.sleep(0.3)
+    time.sleep(0.3)  # the scenario: the handed-over motion runs a while without a stop
     assert status(rig)["moving"] and not status(rig)["errors"]
 
     r = switch(rig, "joint_impedance")  # different modes: rest, StopMove, StartMove
@@ -212,7 +202,7 @@ def test_every_builtin_controller_switched_while_moving(rig):
     r = switch(rig, "joint_torque")
     assert "TORQUE" in r.message, r.message
     pub_jt.publish(Float64MultiArray(data=[0.0] * 7))
-    time.sleep(0.3)
+    time.sleep(0.3)  # the scenario: zero torque holds a while without a reflex
     s = status(rig)
     assert s["modes"]["controller"] == "TORQUE" and s["moving"] and not s["errors"]
 
@@ -248,7 +238,7 @@ def test_trajectory_topic(rig):
         p.time_from_start.sec, p.time_from_start.nanosec = int(t), int((t % 1) * 1e9)
         traj.points.append(p)
     pub = rig.publisher(JointTrajectory, "~/joint_position/trajectory")
-    time.sleep(0.5)
+    wait_subscribed(pub)
     pub.publish(traj)
     wait_for(lambda s: np.max(np.abs(np.array(s["q"]) - (q0 + 0.2 * step))) < 2e-3, rig, 6.0,
              "trajectory end")
@@ -261,7 +251,7 @@ def test_bad_commands_are_dropped_and_counted(rig):
     pub = rig.publisher(Float64MultiArray, "~/joint_position/command")
     pub_t = rig.publisher(Float64MultiArray, "~/joint_torque/command")
     switch(rig, "joint_position")
-    time.sleep(0.5)
+    wait_subscribed(pub, pub_t)
     q0 = np.array(status(rig)["q"])
 
     def controller(m):
@@ -338,7 +328,7 @@ def test_soft_joint_limits_clamp_the_streamed_targets(rig):
                  lower=lower.tolist(), auto_limit=True)
     assert r.success, r.message
     pub = rig.publisher(Float64MultiArray, "~/joint_position/command")
-    time.sleep(0.5)  # discovery
+    wait_subscribed(pub)
     try:
         switch(rig, "joint_position")
         target = q0.copy()

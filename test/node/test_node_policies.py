@@ -1,7 +1,8 @@
-"""The node's motions under both of the simulator's command policies (rci-wire.md 6.7: the real
-controller's exact rule is not published), with the state stream stalling 2-8 ms every few
-hundred ms. A representative subset of test_node_control.py (the two actions); the full set
-under both policies would double that module's time.
+"""The node's motions under both of the simulator's command policies (the real controller's
+exact rule for which command runs is not published; docs/sim.md, "Which command runs"), with
+the state stream stalling 2-8 ms every few hundred ms. A representative subset of
+test_node_control.py (the two actions); the full set under both policies would double that
+module's time.
 """
 
 from __future__ import annotations
@@ -10,31 +11,23 @@ import math
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest
+from node_harness import rig_fixture
 
 rclpy = pytest.importorskip("rclpy")
 
-from node_calls import PARAMS, action, pose_msg, status, tcp  # noqa: E402
+from node_calls import PARAMS, action, pose_msg, reset, status, tcp  # noqa: E402
 
 from rci_msgs.action import MoveCartesian, MoveJoints  # noqa: E402
 
 HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8, mode="burst")
 
 
-@pytest.fixture(scope="module", params=["arrival", "first-per-id"])
-def rig(request):
-    rig = NodeUnderTest("xMatePro7", params=PARAMS, loss_threshold=200,
-                        command_policy=request.param)
-    rig.start()
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = rig_fixture(params=PARAMS, loss_threshold=200,
+                  vary=("command_policy", ["arrival", "first-per-id"]))
 
 
 @pytest.fixture(autouse=True)
 def fresh(rig):
-    from fault_support import reset
-
     reset(rig)
     rig.sim.control.set_hiccups(**HICCUPS, seed=5)
     yield

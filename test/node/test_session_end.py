@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest, wait_future
+from helpers import poll_until
+from node_harness import start_rig, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -68,9 +69,8 @@ class StreamClock:
 
 
 def end_of_session(tmp_path: Path, sig: int, moving: bool):
-    rig = NodeUnderTest("xMatePro7", params=PARAMS, plugins=False, recording=tmp_path,
-                        loss_threshold=200)
-    rig.start()
+    rig = start_rig("xMatePro7", params=PARAMS, plugins=False, recording=tmp_path,
+                    loss_threshold=200)
     clock = None
     t_open = 0.0
     try:
@@ -83,23 +83,24 @@ def end_of_session(tmp_path: Path, sig: int, moving: bool):
             q = np.array(rig.sim.control.status()["q"])
             goal = MoveJoints.Goal(positions=(q + 0.6).tolist(), speed_factor=0.2)
             assert wait_future(client.send_goal_async(goal), 10.0, "goal").accepted
-            deadline = time.monotonic() + 10.0
-            while rig.sim.control.status()["robot_mode"] != "MOVE":
-                assert time.monotonic() < deadline, "the move did not start"
-                time.sleep(0.01)
+            poll_until(lambda: rig.sim.control.status()["robot_mode"] == "MOVE", 10.0,
+                       "the move to start")
             time.sleep(0.3)  # into the motion: the signal comes while it runs (not a wait)
         clock = StreamClock(rig.sim)
         rig.proc.send_signal(sig)
-        deadline = time.monotonic() + 20.0
-        while True:  # the child stops listening; the socket was still open at t_open
+
+        def closed() -> bool:  # the child stops listening; the socket was still open at t_open
+            nonlocal t_open
             t = time.monotonic()
             if not udp_bound(*local):
-                break
+                return True
             t_open = t
-            assert t < deadline, "the node's UDP socket stayed open"
-            time.sleep(0.0005)
+            return False
+
+        poll_until(closed, 20.0, "the node's UDP socket to close", interval=0.0005)
         assert rig.proc.wait(20) == 0, rig.output()
-        time.sleep(0.05)  # a sample after the exit
+        t_exit = time.monotonic()
+        poll_until(lambda: clock.samples[-1][0] > t_exit, 2.0, "a sample after the exit")
         clock.close()
         id_exit = clock.id_before(t_open)
     finally:

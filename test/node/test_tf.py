@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_harness import NodeUnderTest
+from node_harness import rig_fixture, start_rig
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -40,19 +40,13 @@ TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 UPSTREAM_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
 
 
-@pytest.fixture(scope="module")
-def rig():
-    rig = NodeUnderTest(MODEL, plugins=False, params={
-        "realtime.priority": 0, "joint_prefix": PREFIX, "joint_states_rate": 50.0,
-        "tcp_pose_rate": 50.0, "robot_state_rate": 10.0, "wrench_rate": 0.0,
-        # config/driver.yaml's joint arrays are 7 wide (xMatePro7): one value per joint here
-        "at_connect.collision.thresholds": SPEC.collision_max.tolist(),
-        "at_connect.joint_impedance.stiffness": SPEC.joint_impedance_max.tolist(),
-        "controllers.joint_impedance.stiffness": (SPEC.joint_impedance_max / 2).tolist()})
-    rig.start()
-    yield rig
-    rc = rig.stop()
-    assert rc == 0, rig.output()
+rig = rig_fixture(MODEL, plugins=False, params={
+    "realtime.priority": 0, "joint_prefix": PREFIX, "joint_states_rate": 50.0,
+    "tcp_pose_rate": 50.0, "robot_state_rate": 10.0, "wrench_rate": 0.0,
+    # config/driver.yaml's joint arrays are 7 wide (xMatePro7): one value per joint here
+    "at_connect.collision.thresholds": SPEC.collision_max.tolist(),
+    "at_connect.joint_impedance.stiffness": SPEC.joint_impedance_max.tolist(),
+    "controllers.joint_impedance.stiffness": (SPEC.joint_impedance_max / 2).tolist()})
 
 
 def stamp_of(msg) -> tuple[int, int]:
@@ -186,10 +180,9 @@ def test_tf_and_description_in_the_session_bag(tmp_path):
     schemas), and /tf_static and robot_description are there."""
     from rosbags.highlevel import AnyReader
 
-    rig = NodeUnderTest("xMatePro7", plugins=False, recording=tmp_path, namespace="/bagged",
-                        params={"realtime.priority": 0, "joint_prefix": "r_",
-                                "joint_states_rate": 100.0})
-    rig.start()
+    rig = start_rig("xMatePro7", plugins=False, recording=tmp_path, namespace="/bagged",
+                    params={"realtime.priority": 0, "joint_prefix": "r_",
+                            "joint_states_rate": 100.0})
     try:
         tf = rig.record(TFMessage, "/tf", TF_QOS)  # /tf is global: other arms' too
 

@@ -19,11 +19,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from helpers import REPO, ros_env
+from helpers import REPO, poll_until, ros_env
 
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.M | re.S)
@@ -125,10 +124,9 @@ PY_BLOCKS = blocks(PYTHON)
 def test_python_block_runs(where, code, tmp_path):
     env = _env()
     if "rclpy.init(" in code:
-        from node_harness import NodeUnderTest
+        from node_harness import start_rig
 
-        rig = NodeUnderTest("xMatePro7", plugins=False)
-        rig.start()
+        rig = start_rig("xMatePro7", plugins=False)
         try:
             env["ROS_DOMAIN_ID"] = rig.env["ROS_DOMAIN_ID"]
             out = _python(code, env, tmp_path)
@@ -176,11 +174,13 @@ def test_shell_command_runs(where, cmd, tmp_path):
         proc = subprocess.Popen(cmd, shell=True, env=env, cwd=cwd, stdout=f,
                                 stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        deadline = time.monotonic() + 60.0
-        while ready not in log.read_text():
-            assert proc.poll() is None, f"exited {proc.returncode}: {log.read_text()[-3000:]}"
-            assert time.monotonic() < deadline, f"not up in 60 s: {log.read_text()[-3000:]}"
-            time.sleep(0.1)  # polling a log file; the wait is on its content
+        def up() -> bool:
+            text = log.read_text()
+            assert ready in text or proc.poll() is None, f"exited {proc.returncode}: {text[-3000:]}"
+            return ready in text
+
+        poll_until(up, 60.0, f"{ready!r} in the output", interval=0.1,
+                   detail=lambda: log.read_text()[-3000:])
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)

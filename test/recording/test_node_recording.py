@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from node_harness import NodeUnderTest, wait_future
+from node_harness import start_rig, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -106,9 +106,8 @@ def session(tmp_path_factory) -> Session:
     folder = tmp_path_factory.mktemp("bags")
     sess = Session()
     # as test_node_control: a real-time loop, and a simulator tolerant of a busy machine
-    rig = NodeUnderTest("xMatePro7", params={"realtime.priority": 70, **RATES}, plugins=False,
-                        namespace=NS, recording=folder, loss_threshold=200)
-    rig.start()
+    rig = start_rig("xMatePro7", params={"realtime.priority": 70, **RATES}, plugins=False,
+                    namespace=NS, recording=folder, loss_threshold=200)
     try:
         # deep reader queues: this process's executor may lag behind the DDS thread for a while
         subs = {t: rig.record(cls, t, 1000) for t, cls in STAMPED.items()}
@@ -132,7 +131,7 @@ def session(tmp_path_factory) -> Session:
             Float64MultiArray(data=[0.0] * 7))  # no controller runs: dropped with a warning
         assert call(rig, sess, S.ListControllers, "list_controllers",
                     "rci_msgs/srv/ListControllers").success
-        time.sleep(1.5)
+        time.sleep(1.5)  # the scenario: the session runs on (a bag of > 2 s, >= 10 diagnostics)
         for topic in subs:
             infos = rig.client.get_publishers_info_by_topic(rig.topic(topic))
             sess.qos[topic] = [i.qos_profile for i in infos if i.node_name == "rci_driver"]
@@ -291,18 +290,20 @@ def test_diagnostics_report_the_recorder(session):
     assert received and all(p == str(session.bag) for p in received)
     last = session.messages[f"{NS}/diagnostics"][-1][1]
     values = {k: link_value(last, k, "rci_driver: recording")
-              for k in ("written", "dropped", "queue", "bytes")}
+              for k in ("written", "dropped", "queue", "queue limit", "bytes")}
     assert int(values["written"]) > 1000 and values["dropped"] == "0"
-    assert int(values["queue"]) >= 0 and int(values["bytes"]) > 0
+    # the writer keeps up: what waits for it is far below the limit where messages are dropped
+    queue, limit = int(values["queue"]), int(values["queue limit"])
+    assert 0 <= queue < limit // 2, (queue, limit)
+    assert int(values["bytes"]) > 0
     status = next(s for s in last.status if s.name == "rci_driver: recording")
     assert status.level == 0 and status.message == f"recording to {session.bag}"
 
 
 def test_recording_off_writes_nothing(tmp_path):
     folder = tmp_path / "bags"
-    rig = NodeUnderTest("xMatePro7", params={"realtime.priority": 0, "diagnostics_rate": 4.0,
-                                             "recording.folder": str(folder)}, plugins=False)
-    rig.start()
+    rig = start_rig("xMatePro7", params={"realtime.priority": 0, "diagnostics_rate": 4.0,
+                                         "recording.folder": str(folder)}, plugins=False)
     try:
         diag = rig.record(DiagnosticArray, "diagnostics")
         msg = diag.wait(lambda m: any(s.name == "rci_driver: recording" for s in m.status),

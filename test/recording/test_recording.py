@@ -15,11 +15,11 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from helpers import REPO
 from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -31,6 +31,7 @@ from rci_driver.spec import load_spec
 from rci_driver.tools.recover import recover
 
 MODEL = "xMate3"  # 6 joints: the loop records' packing is exercised
+HERE = Path(__file__).resolve().parent
 
 
 def log_records(n: int, t0: float, seed: int = 1, n_joints: int = 6) -> np.ndarray:
@@ -243,13 +244,19 @@ def test_loopcycle_bytes_are_rclpy_cdr(slots):
     fields = [name for name, _k, _s in loopcycle.FIELDS if name not in ("sec", "nanosec",
                                                                         "frame_id")]
     assert fields == list(LoopCycle.get_fields_and_field_types())[1:]
-    times, msgs = enc.encode(log_records(30, time.time()))
+    records = log_records(30, time.time())
+    times, msgs = enc.encode(records)
     for data in msgs:
         again = np.frombuffer(serialize_message(deserialize_message(data, LoopCycle)), np.uint8)
         mine = np.frombuffer(data, np.uint8)
         assert len(again) == len(mine)
         np.testing.assert_array_equal(again[covered], mine[covered])
-    assert loopcycle.decode(msgs) is not None
+    # decode (the report's fast path) reads the layout back from the bytes: the records again
+    decoded = loopcycle.decode(msgs)
+    assert decoded is not None and decoded.dtype == enc.dtype and len(decoded) == len(msgs)
+    np.testing.assert_array_equal(decoded["message_id"], records["state"]["message_id"])
+    np.testing.assert_array_equal(decoded["command_sent"], records["response_ns"] >= 0)
+    np.testing.assert_array_equal(decoded["q"], records["state"]["q"][:, enc.slots])
 
 
 @pytest.mark.unit
@@ -313,12 +320,13 @@ WRITER = textwrap.dedent("""
         rec.write_loop_records(log_records(1, now, seed=i))
         rec.write("/chatter", serialize(String(data=str(i))), time.time_ns())
         i += 1
-        time.sleep(0.001)
+        time.sleep(0.001)  # pacing: about 1 kHz
 """)
 
 
 def start_writer(folder, signals: bool) -> tuple[subprocess.Popen, str]:
-    script = WRITER.format(test=str(REPO / "test"), folder=str(folder), signals=signals)
+    # the writer imports log_records from this module, in this folder
+    script = WRITER.format(test=str(HERE), folder=str(folder), signals=signals)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     mcap_path = proc.stdout.readline().strip()
     assert mcap_path, "the writer process did not start"
@@ -328,7 +336,7 @@ def start_writer(folder, signals: bool) -> tuple[subprocess.Popen, str]:
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     proc, mcap_path = start_writer(tmp_path, signals=False)
     try:
-        time.sleep(2.5)
+        time.sleep(2.5)  # the scenario: 2.5 s of writing before the kill
         t_kill = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
@@ -355,7 +363,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
 def test_sigterm_closes_the_bag(tmp_path):
     proc, mcap_path = start_writer(tmp_path, signals=True)
     try:
-        time.sleep(1.5)
+        time.sleep(1.5)  # the scenario: 1.5 s of writing before the signal
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 128 + signal.SIGTERM
     finally:

@@ -145,7 +145,7 @@ def test_ctrl_c_stops_cleanly(bag):
     proc = subprocess.Popen([sys.executable, "-m", "rci_driver.tools.replay", str(path),
                              "--loop"], stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(3.0)
+        time.sleep(3.0)  # the scenario: longer than the 2 s bag, so it has looped
         assert proc.poll() is None, "replay --loop ended by itself"
         proc.send_signal(signal.SIGINT)
         _out, err = proc.communicate(timeout=10)
@@ -162,6 +162,7 @@ def record_control_run(folder, model: str, hiccups: dict | None = None):
     stalls during it (SimControl.set_hiccups)."""
     from rci_driver.client.robot import Robot
     from rci_driver.node.status import StatusReader
+    from rci_driver.realtime.messages import Ended, Finished
     from rci_driver.realtime.rtprocess import RealtimeProcess
     from rci_driver.sim import SimProcess
     from rci_driver.spec import load_spec
@@ -189,12 +190,12 @@ def record_control_run(folder, model: str, hiccups: dict | None = None):
                 events = []
                 deadline = time.monotonic() + 20
                 while not events and time.monotonic() < deadline:
-                    events = [e for e in rtp.events(0.02) if e[0] in ("finished", "failed")]
+                    events = [e for e in rtp.events(0.02) if isinstance(e, Ended)]
                     records, tail, lost = rtp.read_log(tail)
                     rec.write_loop_records(records, lost)
-                assert events and events[0][0] == "finished", events
+                assert events and isinstance(events[0], Finished), events
                 robot.stop_move()
-                time.sleep(0.2)
+                time.sleep(0.2)  # the scenario: a rest after each motion is recorded too
                 records, tail, lost = rtp.read_log(tail)
                 rec.write_loop_records(records, lost)
         finally:
