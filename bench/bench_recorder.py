@@ -104,6 +104,7 @@ def session(folder: Path, seconds: float, model: str = "xMatePro7",
     from rci_driver.client.robot import Robot
     from rci_driver.node.convert import RobotStateFiller
     from rci_driver.node.status import StatusReader
+    from rci_driver.realtime.messages import Ended
     from rci_driver.realtime.rtprocess import RealtimeProcess
     from rci_driver.sim import SimProcess
     from rci_driver.spec import load_spec
@@ -133,7 +134,7 @@ def session(folder: Path, seconds: float, model: str = "xMatePro7",
                                    {"goal": list(goal if k % 2 == 0 else q0),
                                     "speed_factor": 0.4})
                 while not stop.is_set() and not any(
-                        e[0] in ("finished", "failed") for e in rtp.events(0.05)):
+                        isinstance(e, Ended) for e in rtp.events(0.05)):
                     pass
                 robot.stop_move()
                 stop.wait(0.5)

@@ -103,6 +103,11 @@ class TcpLink:
     def connected(self) -> bool:
         return self._sock is not None
 
+    @property
+    def last_command_id(self) -> int:
+        """The command_id of the last request sent (0 before the first; wraps at 2**32)."""
+        return self._command_id
+
     def request(self, command: wire.Command, **fields) -> wire.Frame:
         """Send one command and wait for the reply with its command_id.
 

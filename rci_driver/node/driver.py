@@ -315,7 +315,7 @@ class Driver:
             safety_stop=self.safety_stop, controller=m.current or "", controller_status=m.status,
             controller_message=m.message, dropped_commands=self.dropped, dropped_since_last=since,
             last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
-            tcp_requests=self.robot.tcp._command_id,
+            tcp_requests=self.robot.tcp.last_command_id,
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
             published=dict(p.published), skipped=dict(p.skipped), recording=self.bag.status())
         now = self.node.get_clock().now().to_msg()

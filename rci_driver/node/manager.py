@@ -1,18 +1,19 @@
 """Which controller plugin runs, and every safe transition between them (no rclpy here).
 
 One lock serialises the transitions (start, stop, switch, moves, recovery); an event thread reads
-the real-time process's events (finished / failed / switched / refused), sends StopMove after a
-motion ended, and wakes whoever waits. Transitions:
+the real-time process's events (realtime.messages: Finished, Failed, Switched, SwitchRefused,
+matched by type), sends StopMove after a motion ended, and wakes whoever waits. Transitions:
 * same StartMove modes (and output kind): RealtimeProcess.switch_controller — the new controller
   starts from the measured state through the same shaper, the loop never stops ("handed over");
 * otherwise: the running one is brought to rest (the loop's hold), StopMove, the new one's TCP
   set-up (e.g. SetJointImpedance), StartMove with its modes, run ("restarted").
-A controller that raises is reported by the loop as 'failed': the status says failed with the
+A controller that raises is reported by the loop as Failed: the status says failed with the
 message, the node stays up, and error_recovery can restore it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -25,7 +26,15 @@ from rci_driver.controllers.base import RUN_KEY, ControllerPlugin
 from rci_driver.controllers.registry import PluginInfo
 from rci_driver.errors import ArgumentError, RciError
 from rci_driver.node.status import StatusReader
-from rci_driver.realtime.rtprocess import JUST_ENDED
+from rci_driver.realtime.messages import (
+    Ended,
+    Event,
+    Failed,
+    Finished,
+    RefusalReason,
+    Switched,
+    SwitchRefused,
+)
 
 RUNNING, STOPPED, FAILED = "running", "stopped", "failed"
 STOP_TIMEOUT = 10.0  # s for the loop to bring the arm to rest
@@ -59,9 +68,9 @@ class ControllerManager:
         self.lock = threading.RLock()
         self._cond = threading.Condition()
         self._terminal = 0
-        self._last_terminal: tuple | None = None
+        self._last_terminal: Ended | None = None
         self._replies = 0
-        self._last_reply: tuple | None = None
+        self._last_reply: Switched | SwitchRefused | None = None
         self._stopping = False
         self._setpoint_lock = threading.Lock()
         self.current: str | None = None
@@ -99,7 +108,7 @@ class ControllerManager:
                 try:
                     self._on_event(ev)
                 except Exception as e:  # noqa: BLE001 - the event thread must keep running
-                    self.log(f"event {ev[0]} handling failed: {type(e).__name__}: {e}")
+                    self.log(f"event {ev!r} handling failed: {type(e).__name__}: {e}")
             if not self._closed and not self.rtp.alive:
                 self._fail("the real-time process exited")
                 return
@@ -108,43 +117,46 @@ class ControllerManager:
         with self._cond:
             self.status, self.message = FAILED, text
             self._terminal += 1
-            self._last_terminal = ("failed", self.current or "", text, [])
+            self._last_terminal = Failed(self.current or "", text)
             self._cond.notify_all()
         self.on_change()
 
-    def _on_event(self, ev: tuple) -> None:
-        kind = ev[0]
-        if kind in ("finished", "failed"):
-            try:
-                self.robot.stop_move()  # the motion ended: leave real-time mode
-            except RciError as e:
-                self.log(f"StopMove after '{ev[1]}' {kind}: {e}")
-            if kind == "failed":
-                ev = (*ev[:2], ev[2] + self._safety_stop_note(), *ev[3:])
-            with self._cond:
-                if kind == "failed":
-                    self.status, self.message = FAILED, ev[2]
-                    if ev[3] or (len(ev) > 4 and ev[4]):
-                        # the robot (error bits, motors off, the link) stopped it, not the
-                        # controller: error_recovery restores it
-                        target = (self.restore_after_move if self.move_active
-                                  else (self.current, self.params))
-                        self.recovery = Recovery(True, *(target or (None, None)))
-                else:
-                    self.status = STOPPED
-                    self.message = ("stopped on request (brought to rest)" if self._stopping
-                                    else f"{ev[1]} finished its motion")
-                self._terminal += 1
-                self._last_terminal = ev
-                self._cond.notify_all()
-            if kind == "failed":
-                self.log(f"controller {ev[1]} failed: {ev[2]}")
-            self.on_change()
-        elif kind in ("switched", "refused"):
-            with self._cond:
-                self._replies += 1
-                self._last_reply = ev
-                self._cond.notify_all()
+    def _on_event(self, ev: Event) -> None:
+        match ev:
+            case Finished() | Failed():
+                self._on_ended(ev)
+            case Switched() | SwitchRefused():
+                with self._cond:
+                    self._replies += 1
+                    self._last_reply = ev
+                    self._cond.notify_all()
+
+    def _on_ended(self, ev: Ended) -> None:
+        try:
+            self.robot.stop_move()  # the motion ended: leave real-time mode
+        except RciError as e:
+            self.log(f"StopMove after '{ev.controller}' {ev.outcome}: {e}")
+        if isinstance(ev, Failed):
+            ev = dataclasses.replace(ev, text=ev.text + self._safety_stop_note())
+        with self._cond:
+            if isinstance(ev, Failed):
+                self.status, self.message = FAILED, ev.text
+                if ev.error_bits or ev.robot_side:
+                    # the robot (error bits, motors off, the link) stopped it, not the
+                    # controller: error_recovery restores it
+                    target = (self.restore_after_move if self.move_active
+                              else (self.current, self.params))
+                    self.recovery = Recovery(True, *(target or (None, None)))
+            else:
+                self.status = STOPPED
+                self.message = ("stopped on request (brought to rest)" if self._stopping
+                                else f"{ev.controller} finished its motion")
+            self._terminal += 1
+            self._last_terminal = ev
+            self._cond.notify_all()
+        if isinstance(ev, Failed):
+            self.log(f"controller {ev.controller} failed: {ev.text}")
+        self.on_change()
 
     def _safety_stop_note(self) -> str:
         """' (ESTOP held; motors off)': what the robot shows after a failure, in words."""
@@ -161,14 +173,15 @@ class ControllerManager:
         with self._cond:
             return self._terminal
 
-    def wait_terminal(self, after: int, timeout: float | None) -> tuple | None:
-        """The first finished/failed event after count `after` (None on timeout)."""
+    def wait_terminal(self, after: int, timeout: float | None) -> Ended | None:
+        """The newest Finished/Failed event once there was one after count `after` (None on
+        timeout)."""
         with self._cond:
             if not self._cond.wait_for(lambda: self._terminal > after, timeout):
                 return None
             return self._last_terminal
 
-    def _wait_reply(self, after: int, timeout: float) -> tuple | None:
+    def _wait_reply(self, after: int, timeout: float) -> Switched | SwitchRefused | None:
         with self._cond:
             if not self._cond.wait_for(lambda: self._replies > after, timeout):
                 return None
@@ -212,12 +225,12 @@ class ControllerManager:
         self.rtp.run_controller(self.plugins[name].factory, run_params)
         ev = self._wait_started(cls, t0)
         if ev is not None:
-            raise Refused(f"{name} did not start: {ev[2]}")
+            raise Refused(f"{name} did not start: {ev.text}")
         self.set_running(name, params)
         return (f"started {name} (StartMove {cls.controller_mode.name}, "
                 f"{cls.motion_mode.name})")
 
-    def _wait_started(self, cls, t0: int) -> tuple | None:
+    def _wait_started(self, cls, t0: int) -> Ended | None:
         """None once the loop runs `cls`, else the terminal event that ended it."""
         reader = self._reader
         deadline = time.monotonic() + START_TIMEOUT
@@ -228,8 +241,7 @@ class ControllerManager:
             st = reader.read()
             if st is not None and st["moving"] and st["controller"].item().decode() == cls.name:
                 return None
-        return ("failed", cls.name, f"the loop did not start {cls.name} within "
-                f"{START_TIMEOUT:g} s", [])
+        return Failed(cls.name, f"the loop did not start {cls.name} within {START_TIMEOUT:g} s")
 
     def set_running(self, name: str, params: dict) -> None:
         """Record `name` as running (also for hand guiding started by the start_drag service)."""
@@ -278,15 +290,15 @@ class ControllerManager:
         reply = self._wait_reply(r0, START_TIMEOUT)
         if reply is None:
             raise RciError(f"switch to {name}: no answer from the real-time loop")
-        if reply[0] == "refused" and reply[1].startswith(JUST_ENDED):
+        if isinstance(reply, SwitchRefused) and reply.reason is RefusalReason.ENDED:
             # `prev` ended by itself meanwhile: once its end is processed (StopMove sent),
             # start `name` the ordinary way
             with self._cond:
                 self._cond.wait_for(lambda: self._terminal > t0, STOP_TIMEOUT)
             self.plugin(prev).on_stop(self.robot, self.params)
             return f"{prev} had just ended by itself; " + self._start(name, params)
-        if reply[0] == "refused":
-            raise Refused(f"switch to {name} refused by the loop: {reply[1]}")
+        if isinstance(reply, SwitchRefused):
+            raise Refused(f"switch to {name} refused by the loop: {reply.text}")
         self.plugin(prev).on_stop(self.robot, self.params)
         self.set_running(name, params)
         return (f"handed over from {prev} to {name} without stopping (same modes "

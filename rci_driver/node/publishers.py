@@ -1,13 +1,14 @@
 """The publishing thread: reads every state the real-time process logged and publishes them at
 the configured rates.
 
-A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from Python,
-notes/ros2-from-pypi.md). Each wake-up it drains the child's log ring: every state goes to the
-recorder, in order; the topics get only the newest due states (at most KEEP_UP per topic per
-wake-up), and the due states passed over are counted in `skipped` (diagnostics show it). So a
-publisher that cannot keep up (a slow machine, rates too high) never builds a backlog: what it
-publishes is at most one wake-up old. State topics are decimations of the 1 kHz stream: a
-topic at rate r is published on every k-th state, k = round(1000 / r), counted by message_id.
+A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from
+Python). Each wake-up it drains the child's log ring: every state goes to the recorder, in
+order; the topics get only the newest due states (at most KEEP_UP per topic per wake-up), and
+the due states passed over are counted in `skipped` (diagnostics show it). So a publisher that
+cannot keep up (a slow machine, rates too high) never builds a backlog: what it publishes is at
+most one wake-up old. State topics are decimations of the 1 kHz stream: a topic at rate r is
+published on every k-th state, k = round(1 / (r * cycle time)), counted by message_id (the cycle
+time is the arm's, from its spec).
 Stamps are the time the loop received the state (time.time() in the real-time process).
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
 """
@@ -28,7 +29,6 @@ from rci_driver.node.status import LinkMonitor, StatusReader
 from rci_msgs.msg import LinkStatistics
 from rci_msgs.msg import RobotState as RobotStateMsg
 
-CYCLE = 0.001
 MONITOR_PERIOD = 0.2  # s between the link monitor's reads of the log ring
 BATCH = 200  # states taken from the ring at once
 KEEP_UP = 2  # due states published per topic and wake-up: the newest two (the second when the
@@ -49,8 +49,9 @@ class StatePublisher:
         self.model = model
         self.frames = frames
         self.rates = rates  # shared dict, changed by parameter callbacks
+        self.cycle = rtp.spec.cycle_time  # s between states
         self.reader = StatusReader(rtp)
-        self.monitor = LinkMonitor(rtp.ring)
+        self.monitor = LinkMonitor(rtp.ring, late_s=self.cycle)
         self.diagnostics_cb = diagnostics_cb
         self.tcp_status = tcp_status
         self.on_error_onset = on_error_onset
@@ -110,7 +111,7 @@ class StatePublisher:
         for topic in ("joint_states", "robot_state", "wrench", "tcp_pose"):
             rate = r.get(topic + "_rate", 0.0)
             if rate > 0:
-                out[topic] = max(1, round(1000.0 / rate))
+                out[topic] = max(1, round(1.0 / (rate * self.cycle)))
         return out
 
     def _run(self) -> None:
@@ -148,7 +149,7 @@ class StatePublisher:
                                    False):
                     return
             # the next state is due a cycle after this wake-up: sleep what is left of it
-            wait = max(CYCLE - (time.monotonic() - now), 0.0002) if periods else 0.01
+            wait = max(self.cycle - (time.monotonic() - now), 0.0002) if periods else 0.01
             wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
             self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
 

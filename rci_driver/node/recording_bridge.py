@@ -17,6 +17,7 @@ import inspect
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from rclpy.impl import rcutils_logger
@@ -31,6 +32,19 @@ BACKLOG = 1000  # log lines kept from before the recorder opens
 rcutils_logger._internal_callers.append(os.path.realpath(__file__))
 
 
+@dataclass(frozen=True, slots=True)
+class LogLine:
+    """One line the node logged, kept until the recorder opens."""
+
+    level: int
+    text: str
+    name: str
+    t_ns: int
+
+    def write_to(self, recorder: Recorder) -> None:
+        recorder.write_log(self.level, self.text, self.name, self.t_ns)
+
+
 class SessionLog(rcutils_logger.RcutilsLogger):
     """The node's logger: logs exactly as rclpy's does, and hands each line that passed the
     filters (level, throttle, once) to the bag. Lines logged before `attach` are kept (up to
@@ -40,7 +54,7 @@ class SessionLog(rcutils_logger.RcutilsLogger):
         super().__init__(name)
         self._lock = threading.Lock()
         self._recorder: Recorder | None = None
-        self._backlog: list[tuple] | None = []
+        self._backlog: list[LogLine] | None = []
 
     @classmethod
     def install(cls, node) -> SessionLog:
@@ -57,16 +71,16 @@ class SessionLog(rcutils_logger.RcutilsLogger):
             self._recorder = recorder
             if recorder is not None:
                 for line in backlog:
-                    recorder.write_log(*line)
+                    line.write_to(recorder)
 
     def log(self, message, severity, **kwargs) -> bool:
         name = kwargs.get("name", self.name)
         if not super().log(message, severity, **kwargs):
             return False
-        line = (int(severity), str(message), name, time.time_ns())
+        line = LogLine(int(severity), str(message), name, time.time_ns())
         with self._lock:  # in order with the backlog
             if self._recorder is not None:
-                self._recorder.write_log(*line)
+                line.write_to(self._recorder)
             elif self._backlog is not None and len(self._backlog) < BACKLOG:
                 self._backlog.append(line)
         return True

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from rci_driver import protocol as wire
-from rci_driver.realtime.rtprocess import STATUS_DTYPE
+from rci_driver.realtime.records import STATUS_DTYPE
 
 
 class StatusReader:
@@ -52,7 +52,8 @@ class StatusReader:
 class LinkMonitor:
     """Missed cycles during motion, from the child's log ring (call update() a few times/s)."""
 
-    def __init__(self, ring, late_s: float = 0.001, window_updates: int = 5) -> None:
+    def __init__(self, ring, late_s: float, window_updates: int = 5) -> None:
+        """`late_s`: a response later than this (the cycle time) counts as missed."""
         self.ring = ring
         self.late_ns = int(late_s * 1e9)
         self.tail = ring.head

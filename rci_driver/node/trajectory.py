@@ -182,7 +182,7 @@ class TrajectoryServer:
             if a.preempted:
                 return "aborted", _result(INVALID_GOAL, "replaced by a newer goal")
             if ev is not None:
-                how = f"{ev[1]} {ev[0]}: {ev[2] or 'ended'}"
+                how = f"{ev.controller} {ev.outcome}: {ev.text or 'ended'}"
                 if m.user_stopped:
                     how = f"stopped by stop_move ({how})"
                 return "aborted", _result(PATH_TOLERANCE_VIOLATED, how)

@@ -1,16 +1,15 @@
 """The 1 kHz cycle: receive a state, ask the controller, shape the answer, send it.
 
-Semantics follow the vendor client (rci-wire.md section 6) where they are safe, and are stricter
-where they are not:
+Semantics follow the vendor client where they are safe, and are stricter where they are not:
 * every command carries the message_id of the state it answers;
 * no state within the timeout: nothing is sent (counted as `resends`, the vendor client's name
   for it). The vendor client sends its next sample with the same id instead, and re-sending the
-  last command would be worse: a controller timing commands by arrival (rci-wire.md 6.7) runs
-  that as a cycle without motion, then a double step. With nothing sent, both rules the
-  controller may have (arrival, or first command per id) see the answer to the next state as
-  the right number of samples on: the shaper steps by the message_id difference, which is the
-  time that passed when the state was late or lost on the way (tests: test_control.py under
-  both simulator policies with state stalls);
+  last command would be worse: a controller timing commands by arrival (each command is the
+  next cycle's, whatever its id) runs that as a cycle without motion, then a double step. With
+  nothing sent, both rules the controller may have (arrival, or first command per id) see the
+  answer to the next state as the right number of samples on: the shaper steps by the
+  message_id difference, which is the time that passed when the state was late or lost on the
+  way (tested under both simulator policies with state stalls);
 * any error bit: the loop stops and raises ControlError with the bits by name and the last 50
   states and commands;
 * every output is shaped (NaN refused, soft limits, velocity/acceleration/jerk, low-pass) so it
@@ -24,15 +23,16 @@ where they are not:
   are handed to `on_unanswered` (so a recorder still sees every state);
 * the robot ends the motion itself (robot mode no longer MOVE without an error bit: motors
   powered off from outside, a StopMove from elsewhere): MotionEnded;
-* a finished motion is brought to rest by the shaper before the loop returns (the manual requires
-  zero velocity and acceleration at the end), then the caller sends StopMove.
-The cycle, from the datagram's arrival: header checks on the record's bytes, the controller,
-the shaper, the command packed into its bytes, the send; only then statistics, the log of the
-last cycles and the host's hook (snapshot, recording). Joint outputs in the steady pass go
+* a finished motion is brought to rest by the shaper before the loop returns (the robot requires
+  zero velocity and acceleration at the end of a motion), then the caller sends StopMove.
+The cycle, in the named steps of `RealtimeLoop._run`: receive (the datagram), decide (header
+checks on the record's bytes: errors, stale ids, the robot mode), shape (the controller, the
+shaper), fill (the command packed into its bytes), send; only then account (statistics, the log
+of the last cycles and the host's hook: snapshot, recording). Joint outputs in the steady pass go
 through on Python floats and struct (no numpy call between arrival and send). While the next
 state is due the loop busy-polls (`LoopConfig.spin`) and warms that path (a dry run of the
 shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches.
-At real-time priority it spins only with one of the machine's spin slots (rt.SpinClaim: one core
+At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
 fewer than there are, shared by every loop on the machine), yields on every poll of the spin to
 tasks of the same priority, and never spins past the state's deadline: a late state is waited
 for asleep. Nothing here logs, locks or allocates per cycle beyond small numpy temporaries in
@@ -44,136 +44,38 @@ from __future__ import annotations
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.errors import ControlError, NotConnected
+from rci_driver.realtime.config import LoopConfig, LoopPolicy
+from rci_driver.realtime.controller import (
+    KIND_OF_CONTROLLER,
+    CallbackController,
+    CartesianTarget,
+    Controller,
+    MotionFinished,
+    OutputKind,
+)
+from rci_driver.realtime.run_state import RunState
+from rci_driver.realtime.stats import CycleLog, CycleStats
 from rci_driver.scheduling import SpinClaim, at_realtime_priority
 from rci_driver.shaping import (
     CartesianShaper,
     JointShaper,
-    ShapingConfig,
     ShapingError,
     TorqueShaper,
 )
 from rci_driver.spec import RobotSpec
 
-
-class OutputKind(Enum):
-    JOINT = "joint"  # n joint positions (joint position and joint impedance control)
-    CARTESIAN = "cartesian"  # a 4x4 TCP pose, optionally with an elbow angle
-    TORQUE = "torque"  # n joint torques on top of the robot's gravity compensation
-
-
-KIND_OF_CONTROLLER = {
-    wire.ControllerMode.JOINT_POSITION: OutputKind.JOINT,
-    wire.ControllerMode.JOINT_IMPEDANCE: OutputKind.JOINT,
-    wire.ControllerMode.CARTESIAN_POSITION: OutputKind.CARTESIAN,
-    wire.ControllerMode.CARTESIAN_IMPEDANCE: OutputKind.CARTESIAN,
-    wire.ControllerMode.TORQUE: OutputKind.TORQUE,
-}
-
-
-class MotionFinished:
-    """Wrap a callback's last output to end the motion (the SDK's MotionFinished)."""
-
-    __slots__ = ("output",)
-
-    def __init__(self, output) -> None:
-        self.output = output
-
-
-class Controller:
-    """What the loop runs each cycle. Subclass, or use `CallbackController` for a function.
-
-    `update` returns joint positions (n), a 4x4 pose or (pose, psi), or joint torques (n), by
-    `kind`; or MotionFinished(output) to end the motion.
-    """
-
-    name = "controller"
-    kind = OutputKind.JOINT
-
-    def start(self, state: wire.RobotState) -> None:
-        """Called once with the first state, before the first update."""
-
-    def update(self, state: wire.RobotState, dt: float):
-        raise NotImplementedError
-
-
-class CallbackController(Controller):
-    """A plain function `callback(state, dt) -> output` as a Controller."""
-
-    def __init__(self, callback: Callable, kind: OutputKind, name: str = "callback") -> None:
-        self.callback = callback
-        self.kind = kind
-        self.name = name
-
-    def update(self, state, dt):
-        return self.callback(state, dt)
+__all__ = ["KIND_OF_CONTROLLER", "CallbackController", "CartesianTarget", "Controller",
+           "CycleStats", "LoopConfig", "LoopPolicy", "MotionEnded", "MotionFinished", "OutputKind",
+           "RealtimeLoop"]
 
 
 class MotionEnded(ControlError):
     """The robot left MOVE during control without an error bit (e.g. motors off from outside)."""
-
-
-class LoopPolicy(Enum):
-    STOP = "stop"  # a controller fault brings the arm to rest, then the loop raises
-    HOLD = "hold"  # a controller fault holds this cycle; the loop goes on calling it
-
-
-@dataclass
-class LoopConfig:
-    shaping: ShapingConfig = field(default_factory=ShapingConfig)
-    state_timeout: float = 0.001  # s without a state: counted (nothing is sent); receive again
-    lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
-    late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
-    late_limit: int = 20  # consecutive late cycles that make the controller faulty
-    late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)
-    # s before the next state is due from which the wait busy-polls instead of sleeping (a
-    # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core. At
-    # real-time priority only with a spin slot (rt.SpinClaim), else the loop sleeps.
-    spin: float = 0.0003
-    on_controller_error: LoopPolicy = LoopPolicy.STOP
-    log_length: int = 50
-    stats_length: int = 1 << 16
-
-
-class CycleStats:
-    """Response times (state received -> command sent) and fault counters, preallocated."""
-
-    def __init__(self, length: int) -> None:
-        self.response_ns = np.zeros(length, dtype=np.int64)
-        self.count = 0
-        self.resends = 0
-        self.controller_errors = 0
-        self.late = 0
-        self.refused = 0  # outputs the shaper refused (NaN, wrong length)
-        self.stale = 0  # states older than one already answered (duplicated/reordered), skipped
-        self.skipped = 0  # queued states passed over for a newer one (the loop was behind)
-        self.last_fault = ""  # what the controller did wrong last (not written per cycle)
-
-    def add(self, ns: int) -> None:
-        self.response_ns[self.count % len(self.response_ns)] = ns
-        self.count += 1
-
-    def percentiles(self) -> dict:
-        """p50/p99/p99.9/max in seconds over the retained window (not for the hot path)."""
-        n = min(self.count, len(self.response_ns))
-        if n == 0:
-            return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0, "samples": 0}
-        r = self.response_ns[:n] * 1e-9
-        p = np.percentile(r, [50, 99, 99.9])
-        return {"p50": p[0], "p99": p[1], "p999": p[2], "max": float(r.max()), "samples": n}
-
-    def summary(self) -> dict:
-        return {"cycles": self.count, "resends": self.resends,
-                "controller_errors": self.controller_errors, "late": self.late,
-                "refused": self.refused, "stale": self.stale, "skipped": self.skipped,
-                "last_fault": self.last_fault,
-                "response": self.percentiles()}
 
 
 class RealtimeLoop:
@@ -199,10 +101,6 @@ class RealtimeLoop:
         self._cmd_id, self._cmd_q = self._cmd["message_id"], self._cmd["q_c"]
         self._cmd_pose = self._cmd["toolTobase_pos_c"]
         self._state_pose = self._state["toolTobase_pos_m"]
-        n = self.config.log_length
-        self._state_log = np.zeros(n, dtype=wire.STATE_DTYPE)
-        self._cmd_log = np.zeros(n, dtype=wire.COMMAND_DTYPE)
-        self._log_count = 0
         self.stop_requested = False
         self.on_cycle = on_cycle
         self.on_unanswered = on_unanswered
@@ -213,8 +111,9 @@ class RealtimeLoop:
         # The bytes of the records, for the hot path's struct packing and memoryview copies.
         self._cmd_mv = memoryview(self._cmd.reshape(1).view(np.uint8))
         self._state_mv = memoryview(self._state.reshape(1).view(np.uint8))
-        self._state_log_mv = memoryview(self._state_log.view(np.uint8))
-        self._cmd_log_mv = memoryview(self._cmd_log.view(np.uint8))
+        self._history = CycleLog(self.config.log_length, self.packing, self._state_mv,
+                                 self._cmd_mv)
+        self._log = self._history.add  # the state and command of this cycle, into the log
         self._scratch = bytearray(wire.COMMAND_SIZE)  # _warm(): packed, never sent
         self._warm_n = np.zeros(self.packing.n)
         c_at, s_at = wire.COMMAND_DTYPE.fields, wire.STATE_DTYPE.fields
@@ -223,33 +122,33 @@ class RealtimeLoop:
         self._pose_m = slice(s_at["toolTobase_pos_m"][1], s_at["toolTobase_pos_m"][1] + 128)
         self._pack_id = struct.Struct(">Q").pack_into
         # n joint positions straight into q_c (slots 0..n-1; the unused slot stays 0)
-        self._pack_q = (struct.Struct(f"<{self.packing.n}d").pack_into
-                        if self.packing._contiguous else None)
-
-    # -- the log of the last cycles, for ControlError -------------------------------------
-    def _log(self) -> None:
-        i = self._log_count % len(self._state_log)
-        S, C = wire.STATE_SIZE, wire.COMMAND_SIZE
-        self._state_log_mv[i * S : i * S + S] = self._state_mv
-        self._cmd_log_mv[i * C : i * C + C] = self._cmd_mv
-        self._log_count += 1
+        n = self.packing.n
+        contiguous = bool(np.array_equal(self.packing.slots, np.arange(n)))
+        self._pack_q = struct.Struct(f"<{n}d").pack_into if contiguous else None
 
     def recent(self) -> list[tuple[wire.RobotState, np.ndarray]]:
         """The last states and the commands that answered them, oldest first."""
-        n = len(self._state_log)
-        count = min(self._log_count, n)
-        start = self._log_count - count
-        out = []
-        for k in range(start, self._log_count):
-            i = k % n
-            out.append((wire.RobotState(self._state_log[i].copy(), self.packing),
-                        self._cmd_log[i].copy()))
-        return out
+        return self._history.recent()
 
     @property
     def state(self) -> wire.RobotState:
         """The newest state (a view; valid until the next cycle)."""
         return self._view
+
+    @property
+    def state_record(self) -> np.ndarray:
+        """The newest state's record (wire.STATE_DTYPE; the next cycle overwrites it)."""
+        return self._state
+
+    @property
+    def command_record(self) -> np.ndarray:
+        """The last command sent (wire.COMMAND_DTYPE; the next cycle overwrites it)."""
+        return self._cmd
+
+    @property
+    def packs_joints_by_struct(self) -> bool:
+        """Joint outputs go into the command by struct (the joints fill slots 0..n-1)."""
+        return self._pack_q is not None
 
     # -- shaping per kind -------------------------------------------------------------------
     def _make_shaper(self, kind: OutputKind):
@@ -266,7 +165,8 @@ class RealtimeLoop:
         return s
 
     def _fill(self, kind: OutputKind, shaped, psi, mid: int) -> None:
-        """Write the shaped output into the command record as rci-wire.md section 5 says."""
+        """Write the shaped output into the fields the controller mode reads (q_c; the TCP pose
+        and elbow angle; tau_c); a position mode's other target carries the measured value."""
         cmd = self._cmd
         if kind is OutputKind.JOINT and self._pack_q is not None:  # the hot path: struct only
             mv = self._cmd_mv
@@ -377,121 +277,162 @@ class RealtimeLoop:
     _warm_q = None
 
     def _run(self, controller: Controller) -> wire.RobotState:
-        cfg = self.config
-        cycle = self.spec.cycle_time
+        """The cycles, each in the steps receive, decide, shape, fill, send, account."""
+        m = self._begin(controller)
+        receive, decide, shape, fill, account = (
+            self._receive_next, self._decide, self._shape_output, self._fill, self._account)
+        send, command = self.udp.send_command, self._cmd_mv
+        shaper = m.shaper
+        while True:
+            if not receive(m) or not decide(m):
+                continue
+            shaped = shape(m)
+            fill(m.kind, shaped, m.psi, m.mid)
+            send(command)
+            account(m, shaped)
+            if m.finishing and shaper.at_rest():
+                break
+        if m.failed is not None:
+            raise ControlError([], self.recent(), message=self.stats.last_fault) from m.failed
+        return self._view
+
+    def _begin(self, controller: Controller) -> RunState:
+        """A fresh state without errors, the shaper seeded from it, the controller started."""
         self.wait_first_state()
         self._check_errors()
         self._unanswered(self._state)  # the motion starts on the next one
         kind = controller.kind
         shaper = self._shaper = self._make_shaper(kind)
-        # joint outputs: the steady pass hands over its floats, packed by struct (_fill)
-        joint_fast = kind is OutputKind.JOINT and self._pack_q is not None
-        shape = shaper.shape_values if joint_fast else shaper.shape
         self._cmd[...] = 0
         self.controller = controller
         controller.start(self._view)
         self._drain()  # states that queued while start() ran are stale: answer fresh ones
-        last_id = int(self._state["message_id"])
-        finishing = False
-        late_run = 0
-        late_ns = 0  # time spent in the present run of late cycles
-        seen_move = False
-        target = None  # the last output the shaper accepted (a finished motion settles on it)
-        failed: BaseException | None = None
+        return RunState(controller, shaper, self.config, self.spec.cycle_time, self.spinning,
+                        self.packs_joints_by_struct, int(self._state["message_id"]))
+
+    def _receive_next(self, m: RunState) -> bool:
+        """Wait for the next state (busy-polling from shortly before it is due); False when
+        none came within the state timeout (counted; nothing is sent: see the module
+        docstring). Behind after a slow cycle: keep only the newest of the queued states."""
         perf = time.perf_counter_ns
-        t_state = perf()
-        spin_lead = int((cycle - cfg.spin) * 1e9) if self.spinning else None
-        late_budget_ns = cfg.late_budget * 1e9
-        behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
-        probe, move_mode = self._probe, int(wire.RobotMode.MOVE)
-        while True:
-            spin_after = None if spin_lead is None else (t_state + spin_lead - perf()) * 1e-9
-            if spin_after is not None and spin_after < 0:  # the state is late: wait asleep
+        spin_after = None
+        if m.spin_lead is not None:
+            spin_after = (m.t_state + m.spin_lead - perf()) * 1e-9
+            if spin_after < 0:  # the state is late: wait asleep
                 spin_after = None
-            if not self._receive(cfg.state_timeout, spin_after):
-                if perf() - t_state > cfg.lost_timeout * 1e9:
-                    raise NotConnected(
-                        f"no RobotState for {cfg.lost_timeout * 1000:.0f} ms during control")
-                if self.stats.count:  # nothing is sent: see the module docstring
-                    self.stats.resends += 1
-                if self.on_cycle is not None:
-                    self.on_cycle(False)
-                continue
-            t_prev, t_state = t_state, perf()
-            if t_state - t_prev > behind_ns:  # woken late or a slow cycle: answer the newest
-                self._catch_up()
-            if probe.has_errors():
-                self._check_errors()
-            mid = probe.message_id()
-            if mid <= last_id:  # a duplicated or reordered datagram: never answer the past
-                self.stats.stale += 1
-                self._unanswered(self._state)
-                continue
-            if probe.robot_mode() == move_mode:
-                seen_move = True
-            elif seen_move:
-                self._unanswered(self._state)
-                self._log()
-                mode = wire.RobotMode(int(self._state["robot_mode"])).name
-                raise MotionEnded([], self.recent(), message=(
-                    f"the robot ended the motion (robot mode {mode}, no error bit): motors "
-                    "powered off from outside, or a StopMove from another client"))
-            steps = mid - last_id  # > 1 after lost states: the shaper differentiates over them
-            dt = steps * cycle
-            last_id = mid
-            if self._next is not None:
-                controller, self._next = self._next, None
-                self.controller = controller
-                controller.start(self._view)
-            psi = None
-            if finishing or self.stop_requested:
-                resting = failed or self.stop_requested or kind is OutputKind.TORQUE
-                shaped = shaper.hold(steps) if resting else shaper.shape(target, steps)
-                finishing = True
-            else:
-                try:
-                    out = controller.update(self._view, dt)
-                    if isinstance(out, MotionFinished):
-                        out = out.output
-                        finishing = True
-                    if kind is OutputKind.CARTESIAN and isinstance(out, tuple):
-                        out, psi = out
-                    took = perf() - t_state
-                    if took > late_budget_ns:
-                        self.stats.late += 1
-                        late_run += 1
-                        late_ns += took
-                        if late_run >= cfg.late_limit or (
-                                late_run > 2 and late_ns > cfg.late_time_limit * 1e9):
-                            raise TimeoutError(
-                                f"{controller.name} took longer than "
-                                f"{cfg.late_budget * 1e3:.1f} ms in {late_run} cycles in a row "
-                                f"({late_ns * 1e-6:.1f} ms in all; the budget is one cycle)")
-                    else:
-                        late_run = late_ns = 0
-                    shaped = shape(out, steps)
-                    target = out
-                except ShapingError as e:
-                    self.stats.refused += 1
-                    self._fault(f"{controller.name}: {e}")
-                    shaped = shaper.hold(steps)
-                    failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
-                except Exception as e:  # noqa: BLE001 - a controller fault must not reach the robot
-                    self._fault(f"{controller.name} raised {type(e).__name__}: {e}")
-                    shaped = shaper.hold(steps)
-                    failed = failed or (e if cfg.on_controller_error is LoopPolicy.STOP else None)
-                if failed:
-                    finishing = True
-            self._fill(kind, shaped, psi, mid)
-            self.udp.send_command(self._cmd_mv)
-            self.stats.add(perf() - t_state)
-            if joint_fast:
-                self._warm_q = shaped
-            self._log()
+        # self._receive(), one call less: this runs every cycle
+        if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after,
+                                   self._warm, self._polite):
+            if perf() - m.t_state > m.lost_ns:
+                raise NotConnected(f"no RobotState for {self.config.lost_timeout * 1000:.0f} ms "
+                                   "during control")
+            if self.stats.count:
+                self.stats.resends += 1
             if self.on_cycle is not None:
-                self.on_cycle(True)
-            if finishing and shaper.at_rest():
-                break
-        if failed is not None:
-            raise ControlError([], self.recent(), message=self.stats.last_fault) from failed
-        return self._view
+                self.on_cycle(False)
+            return False
+        t_prev = m.t_state
+        m.t_state = perf()
+        if m.t_state - t_prev > m.behind_ns:  # woken late or a slow cycle: answer the newest
+            self._catch_up()
+        return True
+
+    def _decide(self, m: RunState) -> bool:
+        """Whether the state just received is answered: an error bit raises ControlError, a
+        duplicated or reordered one is passed over, the robot leaving MOVE raises MotionEnded.
+        Sets the cycle's id and steps, and hands over to a replacing controller."""
+        probe = self._probe
+        if probe.has_errors():
+            self._check_errors()
+        mid = probe.message_id()
+        if mid <= m.last_id:  # never answer the past
+            self.stats.stale += 1
+            self._unanswered(self._state)
+            return False
+        if probe.robot_mode() == _MOVE:
+            m.seen_move = True
+        elif m.seen_move:
+            self._motion_ended()
+        m.steps = mid - m.last_id  # > 1 after lost states: the shaper differentiates over them
+        m.mid = m.last_id = mid
+        if self._next is not None:
+            m.controller, self._next = self._next, None
+            self.controller = m.controller
+            m.controller.start(self._view)
+        return True
+
+    def _motion_ended(self) -> None:
+        self._unanswered(self._state)
+        self._log()
+        mode = wire.RobotMode(int(self._state["robot_mode"])).name
+        raise MotionEnded([], self.recent(), message=(
+            f"the robot ended the motion (robot mode {mode}, no error bit): motors "
+            "powered off from outside, or a StopMove from another client"))
+
+    def _shape_output(self, m: RunState):
+        """This cycle's output through the shaper: the controller's, or once the motion is
+        finishing the way to rest. A controller fault is held (and, by policy, finishes)."""
+        steps = m.steps
+        m.psi = None
+        if m.finishing or self.stop_requested:
+            m.finishing = True
+            if m.failed or self.stop_requested or m.kind is OutputKind.TORQUE:
+                return m.shaper.hold(steps)
+            return m.shaper.shape(m.target, steps)
+        controller = m.controller
+        try:
+            out = controller.update(self._view, steps * m.cycle)
+            if isinstance(out, MotionFinished):
+                out = out.output
+                m.finishing = True
+            if m.kind is OutputKind.CARTESIAN and isinstance(out, tuple):
+                if type(out) is not CartesianTarget:
+                    raise TypeError("a Cartesian output is a 4x4 pose or CartesianTarget(pose, "
+                                    f"elbow), not a {type(out).__name__}")
+                out, m.psi = out
+            took = time.perf_counter_ns() - m.t_state
+            if took > m.late_budget_ns:
+                self._late(m, took)
+            elif m.late_run:
+                m.late_run = m.late_ns = 0
+            shaped = m.shape(out, steps)
+            m.target = out
+            return shaped
+        except ShapingError as e:
+            self.stats.refused += 1
+            return self._hold_fault(m, e, f"{controller.name}: {e}")
+        except Exception as e:  # noqa: BLE001 - a controller fault must not reach the robot
+            return self._hold_fault(m, e, f"{controller.name} raised {type(e).__name__}: {e}")
+
+    def _late(self, m: RunState, took: int) -> None:
+        """Count a controller that overran its budget; raise when it keeps doing so."""
+        cfg = self.config
+        self.stats.late += 1
+        m.late_run += 1
+        m.late_ns += took
+        if m.late_run >= cfg.late_limit or (
+                m.late_run > 2 and m.late_ns > cfg.late_time_limit * 1e9):
+            raise TimeoutError(
+                f"{m.controller.name} took longer than {cfg.late_budget * 1e3:.1f} ms in "
+                f"{m.late_run} cycles in a row ({m.late_ns * 1e-6:.1f} ms in all; the budget "
+                "is one cycle)")
+
+    def _hold_fault(self, m: RunState, error: BaseException, what: str):
+        """The shaper's hold for a faulty cycle; by policy the motion then finishes."""
+        self._fault(what)
+        if self.config.on_controller_error is LoopPolicy.STOP:
+            m.failed = error
+            m.finishing = True
+        return m.shaper.hold(m.steps)
+
+    def _account(self, m: RunState, shaped) -> None:
+        """After the send: the response time, the warm-up's values, the log, the host's hook."""
+        self.stats.add(time.perf_counter_ns() - m.t_state)
+        if m.joint_fast:
+            self._warm_q = shaped
+        self._log()
+        if self.on_cycle is not None:
+            self.on_cycle(True)
+
+
+_MOVE = int(wire.RobotMode.MOVE)

@@ -4,7 +4,8 @@ delay a cycle.
 The child owns the UDP link. It publishes every state into a shared-memory snapshot (for topics)
 and a ring (for the recorder), runs controllers on request, and reads setpoints from a shared
 snapshot; a pipe carries the rare requests (run, switch, stop) and the events back (finished,
-failed). The parent keeps TCP: it is the one that sends StartMove/StopMove.
+failed), as the typed messages of realtime.messages. The parent keeps TCP: it is the one that
+sends StartMove/StopMove.
 
 A controller is named by a factory "module:Class" and built in the child as
 `Class(spec, params, setpoint)` where `setpoint` is a SetpointReader.
@@ -16,7 +17,6 @@ import dataclasses
 import importlib
 import multiprocessing as mp
 import signal
-import struct
 import time
 import traceback
 
@@ -25,73 +25,44 @@ import numpy as np
 from rci_driver import protocol as wire
 from rci_driver.client.link import UdpLink
 from rci_driver.errors import ControlError, NotConnected
+from rci_driver.numeric import latency_percentiles
 from rci_driver.realtime.loop import Controller, LoopConfig, MotionEnded, RealtimeLoop
+from rci_driver.realtime.messages import (
+    Event,
+    Failed,
+    Finished,
+    Quit,
+    Ready,
+    RefusalReason,
+    Request,
+    Run,
+    SoftLimits,
+    Stop,
+    Switch,
+    Switched,
+    SwitchRefused,
+)
+from rci_driver.realtime.records import (
+    F64,
+    LOG_CMD_AT,
+    LOG_DTYPE,
+    LOG_HEAD,
+    LOG_STATE_AT,
+    SETPOINT_DTYPE,
+    SETPOINT_WIDTH,
+    STATS_WINDOW,
+    STATUS_CONNECTED_AT,
+    STATUS_DTYPE,
+    STATUS_STATE_AT,
+    STATUS_T_AT,
+    SetpointReader,
+)
 from rci_driver.realtime.shm import Ring, Snapshot
 from rci_driver.scheduling import gc_paused, make_realtime
 from rci_driver.spec import load_spec
 
-SETPOINT_WIDTH = 64
-
-STATUS_DTYPE = np.dtype([
-    ("state", wire.STATE_DTYPE),
-    ("t_state", "<f8"),  # time.time() when the state arrived
-    ("connected", "u1"),  # a state arrived within lost_timeout
-    ("moving", "u1"),  # a controller is running
-    ("controller", "S64"),
-    ("fault", "S256"),  # the last controller fault or loop error, in words
-    ("cycles", "<u8"),
-    ("resends", "<u8"),
-    ("controller_errors", "<u8"),
-    ("late", "<u8"),
-    ("refused", "<u8"),
-    ("stale", "<u8"),  # duplicated or reordered states the loop did not answer
-    ("skipped", "<u8"),  # queued states passed over for a newer one (the loop was behind)
-    ("response", "<f8", (4,)),  # p50, p99, p99.9, max of the last window (s)
-    ("udp_received", "<u8"),
-    ("udp_rejected", "<u8"),
-    ("udp_malformed", "<u8"),
-    ("fifo", "u1"),
-    ("priority", "<i4"),
-])
-SETPOINT_DTYPE = np.dtype([("values", "<f8", (SETPOINT_WIDTH,)), ("count", "<u4")])
-LOG_DTYPE = np.dtype([
-    ("t_recv", "<f8"),  # time.time() of the state
-    ("response_ns", "<i8"),  # state received -> command sent; -1 when no command was sent
-    ("state", wire.STATE_DTYPE),
-    ("command", wire.COMMAND_DTYPE),
-])
-STATS_WINDOW = 1000  # cycles per published response-time window
-# Byte offsets for the per-cycle publishing: memoryview copies, not numpy field assignments.
-_LOG_HEAD = struct.Struct("<dq")  # t_recv, response_ns: the first fields of LOG_DTYPE
-assert LOG_DTYPE.fields["response_ns"][1] == 8
-_LOG_STATE, _LOG_CMD = LOG_DTYPE.fields["state"][1], LOG_DTYPE.fields["command"][1]
-_ST_STATE = STATUS_DTYPE.fields["state"][1]
-_ST_T = STATUS_DTYPE.fields["t_state"][1]
-_ST_CONNECTED = STATUS_DTYPE.fields["connected"][1]
-_F64 = struct.Struct("<d")
-
-
-# The reply to a hand-over that arrived after the running controller ended (finished or
-# failed) by itself: the parent starts the new controller instead.
-JUST_ENDED = "no controller is running any more (it ended just before the hand-over)"
-
-class SetpointReader:
-    """A controller's view of the setpoint the node last wrote (no lock, no allocation)."""
-
-    def __init__(self, snapshot: Snapshot | None) -> None:
-        self._snap = snapshot
-        self._rec = np.zeros((), SETPOINT_DTYPE)
-        self._seen = -1
-        self.values = np.zeros(0)
-
-    def poll(self) -> bool:
-        """True when a new setpoint arrived since the last poll (then `values` holds it)."""
-        if self._snap is None or self._snap.seq == self._seen:
-            return False
-        self._seen = self._snap.read(self._rec)
-        self.values = self._rec["values"][: int(self._rec["count"])].copy()
-        return self._seen >= 0
-
+__all__ = ["LOG_DTYPE", "SETPOINT_DTYPE", "SETPOINT_WIDTH", "STATUS_DTYPE", "RealtimeProcess",
+           "SetpointReader", "build_controller"]
 
 def build_controller(factory: str, spec, params: dict, setpoint: SetpointReader) -> Controller:
     module, _, cls = factory.partition(":")
@@ -117,6 +88,8 @@ class _Child:
         self._t_state = 0.0
         self._window = 0
         self._quit = False
+        self._pending: Run | None = None  # a run requested, started from the main loop
+        self._running = False  # a loop.run() is in progress (a hand-over needs one)
         self._views: dict[int, tuple[np.ndarray, memoryview]] = {}  # id(record) -> its bytes
 
     # -- publishing -----------------------------------------------------------------------
@@ -134,16 +107,16 @@ class _Child:
         ring = self.ring
         raw, at = ring.raw, ring.slot_offset()
         s = self._bytes(state)
-        _LOG_HEAD.pack_into(raw, at, now, response_ns)
-        raw[at + _LOG_STATE : at + _LOG_STATE + wire.STATE_SIZE] = s
+        LOG_HEAD.pack_into(raw, at, now, response_ns)
+        raw[at + LOG_STATE_AT : at + LOG_STATE_AT + wire.STATE_SIZE] = s
         if command is not None:
-            raw[at + _LOG_CMD : at + _LOG_CMD + wire.COMMAND_SIZE] = self._bytes(command)
+            raw[at + LOG_CMD_AT : at + LOG_CMD_AT + wire.COMMAND_SIZE] = self._bytes(command)
         ring.commit()
         st = self.status.raw
         self.status.begin()
-        st[_ST_STATE : _ST_STATE + wire.STATE_SIZE] = s
-        _F64.pack_into(st, _ST_T, now)
-        st[_ST_CONNECTED] = 1
+        st[STATUS_STATE_AT : STATUS_STATE_AT + wire.STATE_SIZE] = s
+        F64.pack_into(st, STATUS_T_AT, now)
+        st[STATUS_CONNECTED_AT] = 1
         self.status.end()
 
     def _publish_stats(self, force: bool = False) -> None:
@@ -164,7 +137,7 @@ class _Child:
                 i = s.count % len(s.response_ns)
                 idx = np.arange(i - n, i) % len(s.response_ns)
                 r = s.response_ns[idx] * 1e-9
-                st["response"] = (*np.percentile(r, [50, 99, 99.9]), r.max())
+                st["response"] = latency_percentiles(r)
             if s.last_fault:
                 st["fault"] = s.last_fault.encode()[:255]
         self.status.end()
@@ -177,31 +150,42 @@ class _Child:
         self.status.end()
 
     # -- requests from the parent ---------------------------------------------------------
-    def _handle(self, request) -> None:
-        kind = request[0]
-        if kind == "quit":
-            self._quit = True
-            if self.loop is not None:
-                self.loop.stop_requested = True
-        elif kind == "stop":
-            if self.loop is not None:
-                self.loop.stop_requested = True
-        elif kind == "switch" and not self._running:  # it ended just before: nothing to hand
-            self.conn.send(("refused", f"{JUST_ENDED}: {request[1]}"))  # over to; start it
-        elif kind == "switch" and self.loop is not None:
-            try:
-                new = build_controller(request[1], self.spec, request[2],
-                                       SetpointReader(self.setpoint))
-                self.loop.replace(new)
-                self._set(controller=new.name.encode()[:63])
-                self.conn.send(("switched", new.name))
-            except Exception as e:  # noqa: BLE001 - reported to the parent, the loop goes on
-                self.conn.send(("refused", f"{request[1]}: {type(e).__name__}: {e}"))
-        elif kind == "run":
-            self._pending = request
-        elif kind == "soft_limits":
-            self.config.shaping = dataclasses.replace(self.config.shaping, q_min=request[1],
-                                                      q_max=request[2])
+    def _handle(self, request: Request) -> None:
+        match request:
+            case Quit():
+                self._quit = True
+                if self.loop is not None:
+                    self.loop.stop_requested = True
+            case Stop():
+                if self.loop is not None:
+                    self.loop.stop_requested = True
+            case Switch():
+                self._switch(request)
+            case Run():
+                self._pending = request
+            case SoftLimits(lower=lower, upper=upper):
+                self.config.shaping = dataclasses.replace(self.config.shaping, q_min=lower,
+                                                          q_max=upper)
+
+    def _switch(self, request: Switch) -> None:
+        if not self._running or self.loop is None:  # it ended just before: nothing to hand
+            self._send(SwitchRefused(  # over to (the parent starts the new one instead)
+                request.factory, RefusalReason.ENDED, "no controller is running any more (it "
+                f"ended just before the hand-over to {request.factory})"))
+            return
+        try:
+            new = build_controller(request.factory, self.spec, request.params,
+                                   SetpointReader(self.setpoint))
+            self.loop.replace(new)
+        except Exception as e:  # noqa: BLE001 - reported to the parent, the loop goes on
+            self._send(SwitchRefused(request.factory, RefusalReason.INVALID,
+                                     f"{request.factory}: {type(e).__name__}: {e}"))
+            return
+        self._set(controller=new.name.encode()[:63])
+        self._send(Switched(new.name))
+
+    def _send(self, event: Event) -> None:
+        self.conn.send(event)
 
     def _on_unanswered(self, rec: np.ndarray) -> None:
         self._publish(rec, None, -1)
@@ -209,8 +193,7 @@ class _Child:
     def _on_cycle(self, sent: bool) -> None:
         loop = self.loop
         if sent:
-            self._publish(loop._state, loop._cmd, int(loop.stats.response_ns[
-                (loop.stats.count - 1) % len(loop.stats.response_ns)]))
+            self._publish(loop.state_record, loop.command_record, loop.stats.last_ns())
         self._window += 1
         if self._window >= STATS_WINDOW:
             self._window = 0
@@ -219,45 +202,44 @@ class _Child:
             self._handle(self.conn.recv())
 
     # -- main -----------------------------------------------------------------------------
-    def _run_controller(self, factory: str, params: dict) -> None:
+    def _run_controller(self, request: Run) -> None:
+        factory = request.factory
         try:
-            controller = build_controller(factory, self.spec, params, SetpointReader(self.setpoint))
+            controller = build_controller(factory, self.spec, request.params,
+                                          SetpointReader(self.setpoint))
         except Exception as e:  # noqa: BLE001
-            self.conn.send(("failed", factory, f"{type(e).__name__}: {e}", [], False))
+            self._send(Failed(factory, f"{type(e).__name__}: {e}"))
             return
         self.loop = RealtimeLoop(self.udp, self.spec, self.config, on_cycle=self._on_cycle,
                                  on_unanswered=self._on_unanswered)
         self._views.clear()  # the last loop's records
         self._set(moving=1, controller=controller.name.encode()[:63], fault=b"")
-        # ("failed", name, text, error bits, robot_side): robot_side when the robot (or the link
-        # to it) ended the motion, not the controller: error_recovery may restart it.
-        event = ("finished", controller.name, "", [], False)
         name = controller.name
+        event: Finished | Failed = Finished(name)
         self._running = True
         try:
             self.loop.run(controller)
         except MotionEnded as e:
-            event = ("failed", name, str(e), [], True)
+            event = Failed(name, str(e), robot_side=True)
         except ControlError as e:
-            event = ("failed", name, str(e), e.error_bits, bool(e.error_bits))
+            event = Failed(name, str(e), list(e.error_bits), robot_side=bool(e.error_bits))
         except NotConnected as e:
-            event = ("failed", name, f"{name}: {e}", [], True)
+            event = Failed(name, f"{name}: {e}", robot_side=True)
         except Exception as e:  # noqa: BLE001 - the process must outlive any controller
-            event = ("failed", name, f"{type(e).__name__}: {e}\n"
-                     + traceback.format_exc(limit=3), [], False)
+            event = Failed(name, f"{type(e).__name__}: {e}\n" + traceback.format_exc(limit=3))
         self._running = False
         self._publish_stats()
-        self._set(moving=0, fault=event[2].encode()[:255])
-        self.conn.send(event)
+        self._set(moving=0, fault=event.text.encode()[:255])
+        self._send(event)
         self._hold_until_stopped(self.loop)
 
     def _hold_until_stopped(self, loop: RealtimeLoop, limit: float = 2.0) -> None:
         """After a motion ended (at rest), answer each state with the last command until the
         state shows that StopMove arrived (robot_mode no longer MOVE), a new request comes, or
         `limit` s pass. The controller counts unanswered cycles of a motion as lost and raises
-        bit 19 after about 20 (rci-wire.md section 7); the parent's StopMove goes through a
-        pipe and TCP and can take longer than that on a busy machine."""
-        state, cmd = loop._state, loop._cmd
+        bit 19 after about 20; the parent's StopMove goes through a pipe and TCP and can take
+        longer than that on a busy machine."""
+        state, cmd = self._state, loop.command_record.copy()
         deadline = time.monotonic() + limit
         while time.monotonic() < deadline and not self._quit and self._pending is None:
             if self.conn.poll():
@@ -274,9 +256,9 @@ class _Child:
             self._publish(state, cmd, time.perf_counter_ns() - t0)
 
     def main(self) -> None:
-        # The first np.percentile call imports lazily (~15 ms): do it now, not inside a cycle;
+        # The first percentile (np.percentile) imports lazily (~15 ms): now, not inside a cycle;
         # likewise the controllers' modules (a hand-over builds its controller between cycles).
-        np.percentile(np.zeros(8), [50.0, 99.0, 99.9])
+        latency_percentiles(np.zeros(8))
         for factory in self.cfg.get("preload", ()):
             try:
                 importlib.import_module(factory.partition(":")[0])
@@ -284,15 +266,13 @@ class _Child:
                 pass
         rt = make_realtime(self.cfg["priority"], self.cfg["cpu"])
         self._set(fifo=int(rt.fifo), priority=rt.priority)
-        self.conn.send(("ready", rt.as_dict()))
-        self._pending = None
-        self._running = False  # a loop.run() is in progress (a hand-over needs one)
+        self._send(Ready(rt.as_dict()))
         lost = self.config.lost_timeout
         with gc_paused():
             while not self._quit:
                 if self._pending is not None:
                     request, self._pending = self._pending, None
-                    self._run_controller(request[1], request[2])
+                    self._run_controller(request)
                     continue
                 if self.udp.recv_state(self._state, 0.05):
                     self._publish(self._state, None, -1)
@@ -350,7 +330,6 @@ class RealtimeProcess:
         self._conn = None
         self._proc = None
         self.realtime: dict = {}
-        self._events: list = []
 
     def start(self, timeout: float = 10.0) -> dict:
         ctx = mp.get_context("spawn")
@@ -364,8 +343,11 @@ class RealtimeProcess:
         if not parent.poll(timeout):
             self.close()
             raise NotConnected("the real-time process did not start")
-        msg = parent.recv()
-        self.realtime = msg[1]
+        ready = parent.recv()
+        if not isinstance(ready, Ready):
+            self.close()
+            raise NotConnected(f"the real-time process did not start: it sent {ready!r}")
+        self.realtime = ready.realtime
         return self.realtime
 
     @property
@@ -386,25 +368,26 @@ class RealtimeProcess:
         return wire.RobotState(status["state"].copy(), self.packing)
 
     def run_controller(self, factory: str, params: dict | None = None) -> None:
-        self._conn.send(("run", factory, params or {}))
+        self._conn.send(Run(factory, params or {}))
 
     def switch_controller(self, factory: str, params: dict | None = None) -> None:
-        """Hand over to another controller of the same output kind without stopping."""
-        self._conn.send(("switch", factory, params or {}))
+        """Hand over to another controller of the same output kind without stopping (answered
+        by a Switched or a SwitchRefused event)."""
+        self._conn.send(Switch(factory, params or {}))
 
     def stop_controller(self) -> None:
-        self._conn.send(("stop",))
+        self._conn.send(Stop())
 
     def set_soft_limits(self, lower, upper) -> None:
         """Soft joint limits the shaper clamps to from the next motion on (SetJointLimit with
         auto_limit, as the vendor client does); None, None: the model's limits again."""
         lo = None if lower is None else np.asarray(lower, dtype=float)
         hi = None if upper is None else np.asarray(upper, dtype=float)
-        self._conn.send(("soft_limits", lo, hi))
+        self._conn.send(SoftLimits(lo, hi))
 
-    def events(self, timeout: float = 0.0) -> list:
-        """Messages from the child since the last call: ('finished'|'failed', name, text, bits,
-        robot_side), ('switched', name), ('refused', text)."""
+    def events(self, timeout: float = 0.0) -> list[Event]:
+        """Events from the child since the last call: Finished, Failed, Switched,
+        SwitchRefused."""
         out = []
         if self._conn is None:
             return out
@@ -430,7 +413,7 @@ class RealtimeProcess:
         read out for the recording) until close()."""
         if self._conn is not None:
             try:
-                self._conn.send(("quit",))
+                self._conn.send(Quit())
             except (BrokenPipeError, OSError):
                 pass
         if self._proc is not None:

@@ -30,6 +30,7 @@ import yaml
 from mcap.writer import CompressionType, Writer
 
 from rci_driver.recording import bagmeta, cdrsize, schema
+from rci_driver.recording.items import AddTopic, Item, JointSlots, LoopBatch, Message, Metadata
 from rci_driver.recording.loopcycle import LoopCycleEncoder
 
 LOOP_TOPIC = "/rci/loop"
@@ -128,7 +129,7 @@ class Recorder:
         self.error: BaseException | None = None
         self.writer_cpu = 0.0  # s of CPU the writer thread used
         self._lock = threading.Lock()
-        self._queue: deque = deque()
+        self._queue: deque[Item] = deque()
         self._pending = 0
         self._topics: dict[str, tuple[str, str]] = {}  # name -> (type, qos) as accepted
         self._encoder = LoopCycleEncoder(self._slots(model), frame_id)
@@ -172,11 +173,12 @@ class Recorder:
                     raise ValueError(f"topic {name} was added as {known[0]}, not {type_name}")
                 return name
             self._topics[name] = (type_name, qos)
-            self._queue.append(("topic", name, type_name, qos))
+            self._queue.append(AddTopic(name, type_name, qos))
         return name
 
     # -- writing (any thread; never blocks) ----------------------------------------------------
-    def _put(self, item: tuple, count: int) -> bool:
+    def _put(self, item: Message | LoopBatch) -> bool:
+        count = item.pending
         with self._lock:
             if self._closing or self.error is not None or \
                     self._pending + count > self.queue_limit:
@@ -199,7 +201,7 @@ class Recorder:
             if name not in self._topics:
                 self.add_topic(name, schema.type_name_of(msg))
             data = cdrsize.serialize(msg)
-        return self._put(("msg", name, time.time_ns() if t_ns is None else int(t_ns), data), 1)
+        return self._put(Message(name, time.time_ns() if t_ns is None else int(t_ns), data))
 
     def write_loop_records(self, records: np.ndarray, lost: int = 0) -> bool:
         """Queue a batch of the real-time loop's LOG_DTYPE records (as RealtimeProcess.read_log
@@ -211,7 +213,7 @@ class Recorder:
             self.add_topic(LOOP_TOPIC, LOOP_TYPE, bagmeta.QOS_SENSOR)
         # a copy through bytes: np.array(copy=True) of this nested dtype is 30x slower
         copy = np.frombuffer(records.tobytes(), records.dtype)
-        return self._put(("loop", copy), len(records))
+        return self._put(LoopBatch(copy))
 
     def write_service(self, name: str, request_msg, response_msg, t_ns: int | None = None,
                       service_type: str = "") -> bool:
@@ -235,7 +237,7 @@ class Recorder:
         if topic not in self._topics:
             self.add_topic(topic, STRING_TYPE, bagmeta.QOS_LATCHED)
         with self._lock:  # never dropped: rare and needed to read the session
-            self._queue.append(("meta", record, {str(k): one_line_yaml(v)
+            self._queue.append(Metadata(record, {str(k): one_line_yaml(v)
                                                  for k, v in plain.items()}))
         self.write(topic, String(data=yaml.safe_dump(plain, sort_keys=False)), t_ns)
 
@@ -252,7 +254,7 @@ class Recorder:
             raise TypeError(f"write_robot_model takes a RobotSpec or a dict, not {type(spec)}")
         if "wire_slots" in plain:
             with self._lock:
-                self._queue.append(("slots", list(plain["wire_slots"])))
+                self._queue.append(JointSlots(list(plain["wire_slots"])))
         if plain.get("model"):
             self.model = str(plain["model"])
         self._write_document(ROBOT_MODEL_TOPIC, "robot_model", plain, t_ns)
@@ -296,21 +298,21 @@ class Recorder:
         self._info.add_time(t_ns)
         self.written += 1
 
-    def _handle(self, item: tuple) -> None:
-        kind = item[0]
-        if kind == "msg":
-            self._add(item[1], item[2], item[3])
-        elif kind == "loop":
-            times, messages = self._encoder.encode(item[1])
-            for t, data in zip(times.tolist(), messages, strict=True):
-                self._add(LOOP_TOPIC, t, data)
-        elif kind == "topic":
-            self._add_channel(item[1], item[2], item[3])
-        elif kind == "meta":
-            self._mcap.add_metadata(item[1], item[2])
-        elif kind == "slots":
-            if list(self._encoder.slots) != item[1]:
-                self._encoder = LoopCycleEncoder(item[1], self.frame_id)
+    def _handle(self, item: Item) -> None:
+        match item:
+            case Message(topic=topic, t_ns=t_ns, data=data):
+                self._add(topic, t_ns, data)
+            case LoopBatch(records=records):
+                times, messages = self._encoder.encode(records)
+                for t, data in zip(times.tolist(), messages, strict=True):
+                    self._add(LOOP_TOPIC, t, data)
+            case AddTopic(name=name, type_name=type_name, qos=qos):
+                self._add_channel(name, type_name, qos)
+            case Metadata(name=name, values=values):
+                self._mcap.add_metadata(name, values)
+            case JointSlots(slots=slots):
+                if list(self._encoder.slots) != slots:
+                    self._encoder = LoopCycleEncoder(slots, self.frame_id)
 
     def _drain(self) -> None:
         while True:
@@ -321,9 +323,9 @@ class Recorder:
             try:
                 self._handle(item)
             finally:
-                if item[0] in ("msg", "loop"):
+                if item.pending:
                     with self._lock:
-                        self._pending -= len(item[1]) if item[0] == "loop" else 1
+                        self._pending -= item.pending
 
     def _flush(self) -> None:
         self._mcap.flush()  # finishes the chunk in progress

@@ -1,6 +1,6 @@
 """The real-time child process against the simulator: a hand-over that arrives after the
-running controller ended by itself is refused with JUST_ENDED (the node then starts the new
-controller the ordinary way), never reported as switched onto a loop that no longer runs."""
+running controller ended by itself is refused with RefusalReason.ENDED (the node then starts the
+new controller the ordinary way), never reported as switched onto a loop that no longer runs."""
 
 from __future__ import annotations
 
@@ -11,22 +11,31 @@ import numpy as np
 from rci_driver import protocol as wire
 from rci_driver.client.robot import Robot
 from rci_driver.node.status import StatusReader
-from rci_driver.realtime.rtprocess import JUST_ENDED, RealtimeProcess
+from rci_driver.realtime.messages import (
+    Ended,
+    Event,
+    Finished,
+    RefusalReason,
+    Switched,
+    SwitchRefused,
+)
+from rci_driver.realtime.rtprocess import RealtimeProcess
 from rci_driver.sim import SimProcess
 
 MOVE = "rci_driver.controllers.move:MoveJoints"
 
 
-def wait_event(rtp: RealtimeProcess, kinds: tuple[str, ...], timeout: float = 20.0) -> tuple:
+def wait_event(rtp: RealtimeProcess, kinds, timeout: float = 20.0) -> Event:
+    """The first event of one of `kinds` (a type or a union of types)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for e in rtp.events(0.02):
-            if e[0] in kinds:
+            if isinstance(e, kinds):
                 return e
     raise AssertionError(f"no {kinds} event within {timeout} s")
 
 
-def test_hand_over_after_the_controller_ended_is_refused_with_just_ended():
+def test_hand_over_after_the_controller_ended_is_refused_as_ended():
     with SimProcess("xMatePro7", extra_args=("--motors-on",)) as sim:
         rtp = RealtimeProcess("xMatePro7", sim.address, sim.port, sim.client_address,
                               sim.client_port, priority=40)
@@ -39,17 +48,20 @@ def test_hand_over_after_the_controller_ended_is_refused_with_just_ended():
             robot.start_move(wire.ControllerMode.JOINT_POSITION,
                              wire.StartMotionMode.JOINT_POSITION)
             rtp.run_controller(MOVE, {"goal": list(goal), "speed_factor": 0.5})
-            assert wait_event(rtp, ("finished", "failed"))[0] == "finished"
+            ev = wait_event(rtp, Ended)
+            assert isinstance(ev, Finished), ev
             # the parent has not sent StopMove yet: the child is holding the finished motion
             rtp.switch_controller(MOVE, {"goal": list(q0), "speed_factor": 0.5})
-            reply = wait_event(rtp, ("switched", "refused"), timeout=5.0)
-            assert reply[0] == "refused" and reply[1].startswith(JUST_ENDED), reply
+            reply = wait_event(rtp, Switched | SwitchRefused, timeout=5.0)
+            assert isinstance(reply, SwitchRefused), reply
+            assert reply.reason is RefusalReason.ENDED, reply
             robot.stop_move()
             # the ordinary way still works afterwards
             robot.start_move(wire.ControllerMode.JOINT_POSITION,
                              wire.StartMotionMode.JOINT_POSITION)
             rtp.run_controller(MOVE, {"goal": list(q0), "speed_factor": 0.5})
-            assert wait_event(rtp, ("finished", "failed"))[0] == "finished"
+            ev = wait_event(rtp, Ended)
+            assert isinstance(ev, Finished), ev
             robot.stop_move()
             assert not sim.control.status()["errors"]
         finally:

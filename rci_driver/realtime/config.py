@@ -1,0 +1,30 @@
+"""How a real-time loop runs: its timeouts, budgets, spinning and fault policy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from rci_driver.shaping import ShapingConfig
+
+
+class LoopPolicy(Enum):
+    STOP = "stop"  # a controller fault brings the arm to rest, then the loop raises
+    HOLD = "hold"  # a controller fault holds this cycle; the loop goes on calling it
+
+
+@dataclass
+class LoopConfig:
+    shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    state_timeout: float = 0.001  # s without a state: counted (nothing is sent); receive again
+    lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
+    late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
+    late_limit: int = 20  # consecutive late cycles that make the controller faulty
+    late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)
+    # s before the next state is due from which the wait busy-polls instead of sleeping (a
+    # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core. At
+    # real-time priority only with a spin slot (scheduling.SpinClaim), else the loop sleeps.
+    spin: float = 0.0003
+    on_controller_error: LoopPolicy = LoopPolicy.STOP
+    log_length: int = 50
+    stats_length: int = 1 << 16

@@ -1,0 +1,76 @@
+"""What the real-time loop runs each cycle: the Controller interface, its output kinds and the
+wrapper that ends a motion. Controllers (controllers/, the Python API's callbacks) implement it;
+the loop only calls it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import Enum
+from typing import NamedTuple
+
+import numpy as np
+
+from rci_driver import protocol as wire
+
+
+class OutputKind(Enum):
+    JOINT = "joint"  # n joint positions (joint position and joint impedance control)
+    CARTESIAN = "cartesian"  # a 4x4 TCP pose, or a CartesianTarget (pose and elbow angle)
+    TORQUE = "torque"  # n joint torques on top of the robot's gravity compensation
+
+
+KIND_OF_CONTROLLER = {
+    wire.ControllerMode.JOINT_POSITION: OutputKind.JOINT,
+    wire.ControllerMode.JOINT_IMPEDANCE: OutputKind.JOINT,
+    wire.ControllerMode.CARTESIAN_POSITION: OutputKind.CARTESIAN,
+    wire.ControllerMode.CARTESIAN_IMPEDANCE: OutputKind.CARTESIAN,
+    wire.ControllerMode.TORQUE: OutputKind.TORQUE,
+}
+
+
+class MotionFinished:
+    """Wrap a callback's last output to end the motion (the SDK's MotionFinished)."""
+
+    __slots__ = ("output",)
+
+    def __init__(self, output) -> None:
+        self.output = output
+
+
+class CartesianTarget(NamedTuple):
+    """A Cartesian output that also commands the elbow angle of a 7-joint arm: `pose` (4x4 TCP
+    pose in base) and `elbow` (rad, -pi..pi; None: free, the robot keeps its own). A bare 4x4
+    pose is the same as CartesianTarget(pose)."""
+
+    pose: np.ndarray
+    elbow: float | None = None
+
+
+class Controller:
+    """What the loop runs each cycle. Subclass, or use `CallbackController` for a function.
+
+    `update` returns joint positions (n), a 4x4 pose or a CartesianTarget, or joint torques (n),
+    by `kind`; or MotionFinished(output) to end the motion.
+    """
+
+    name = "controller"
+    kind = OutputKind.JOINT
+
+    def start(self, state: wire.RobotState) -> None:
+        """Called once with the first state, before the first update."""
+
+    def update(self, state: wire.RobotState, dt: float):
+        raise NotImplementedError
+
+
+class CallbackController(Controller):
+    """A plain function `callback(state, dt) -> output` as a Controller."""
+
+    def __init__(self, callback: Callable, kind: OutputKind, name: str = "callback") -> None:
+        self.callback = callback
+        self.kind = kind
+        self.name = name
+
+    def update(self, state, dt):
+        return self.callback(state, dt)

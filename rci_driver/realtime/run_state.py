@@ -1,0 +1,46 @@
+"""What one run of the real-time loop carries from cycle to cycle: the running controller, its
+shaper, the id answered last, the late-cycle counters, whether the motion is finishing. Made
+once per run; the loop's steps (receive, decide, shape, account) read and update it.
+"""
+
+from __future__ import annotations
+
+import time
+
+from rci_driver.realtime.config import LoopConfig
+from rci_driver.realtime.controller import Controller, OutputKind
+
+
+class RunState:
+    """What one run carries from cycle to cycle (its steps share it; made once per run)."""
+
+    __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
+                 "lost_ns", "late_budget_ns", "behind_ns", "t_state", "last_id", "mid", "steps",
+                 "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed")
+
+    def __init__(self, controller: Controller, shaper, cfg: LoopConfig, cycle: float,
+                 spinning: bool, joints_by_struct: bool, last_id: int) -> None:
+        """`joints_by_struct`: joint outputs go into the command by struct (the fast path);
+        `last_id`: the message_id of the state the motion starts after."""
+        self.controller = controller
+        self.kind = controller.kind
+        self.shaper = shaper
+        # joint outputs: the steady pass hands over its floats, packed by struct
+        self.joint_fast = self.kind is OutputKind.JOINT and joints_by_struct
+        self.shape = shaper.shape_values if self.joint_fast else shaper.shape
+        self.cycle = cycle
+        self.spin_lead = int((cycle - cfg.spin) * 1e9) if spinning else None
+        self.lost_ns = cfg.lost_timeout * 1e9
+        self.late_budget_ns = cfg.late_budget * 1e9
+        self.behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
+        self.t_state = time.perf_counter_ns()
+        self.last_id = last_id
+        self.mid = self.last_id
+        self.steps = 0
+        self.psi = None  # the Cartesian output's elbow angle this cycle, if it has one
+        self.finishing = False
+        self.seen_move = False
+        self.late_run = 0
+        self.late_ns = 0  # time spent in the present run of late cycles
+        self.target = None  # the last output the shaper accepted (a finished motion settles on it)
+        self.failed: BaseException | None = None

@@ -1,0 +1,349 @@
+"""The real-time loop (realtime/loop.py) against a scripted link in this process: no socket, no
+clock of its own, no sleep. The link hands out one state per receive (message_id counting up, a
+robot that is where it was commanded), times out where the script says so, and keeps every
+command sent; running out of script ends the run with ScriptEnded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rci_driver import protocol as wire
+from rci_driver.errors import ControlError
+from rci_driver.realtime.loop import (
+    CallbackController,
+    CartesianTarget,
+    LoopConfig,
+    LoopPolicy,
+    MotionEnded,
+    MotionFinished,
+    OutputKind,
+    RealtimeLoop,
+)
+from rci_driver.spec import load_spec
+
+pytestmark = pytest.mark.unit
+
+SPEC = load_spec("xMatePro7")
+PACKING = wire.JointPacking(SPEC.wire_slots)
+Q0 = (SPEC.q_min + SPEC.q_max) / 2
+POSE0 = np.array([[1.0, 0, 0, 0.4], [0, 1, 0, 0.0], [0, 0, 1, 0.5], [0, 0, 0, 1]])
+
+
+class ScriptEnded(Exception):
+    """The scripted link has no more states to hand out."""
+
+
+class FakeLink:
+    """The two methods the loop calls on its UDP link. `timeouts`: the receives (counted from
+    1) that find no state; `edit(state, k)`: changes the k-th state handed out. Nothing is
+    ever queued: a receive that must not wait (timeout 0) finds nothing."""
+
+    def __init__(self, states: int = 200, timeouts=(), edit=None) -> None:
+        self.state = wire.new_state()
+        PACKING.pack(self.state["q"], Q0)
+        self.state["toolTobase_pos_m"] = POSE0.ravel()
+        self.state["robot_mode"] = int(wire.RobotMode.MOVE)
+        self._bytes = memoryview(self.state.reshape(1).view(np.uint8))
+        self.limit = states
+        self.timeouts = set(timeouts)
+        self.edit = edit
+        self.receives = 0
+        self.handed = 0  # states handed out
+        self.sent: list[np.ndarray] = []
+        self.answered: list[int] = []  # the message_id of the state before each send
+
+    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False) -> bool:
+        if timeout == 0.0:
+            return False
+        self.receives += 1
+        if self.receives in self.timeouts:
+            return False
+        if self.handed >= self.limit:
+            raise ScriptEnded(f"{self.handed} states handed out")
+        self.handed += 1
+        self.state["message_id"] += 1
+        if self.edit is not None:
+            self.edit(self.state, self.handed)
+        memoryview(out.reshape(1).view(np.uint8))[:] = self._bytes  # numpy's record copy is slow
+        return True
+
+    def send_command(self, rec) -> bool:
+        cmd = np.frombuffer(bytes(rec), wire.COMMAND_DTYPE)[0].copy()
+        self.sent.append(cmd)
+        self.answered.append(int(self.state["message_id"]))
+        self.state["q"] = cmd["q_c"]  # a robot that follows its position commands
+        return True
+
+
+def config(**kw) -> LoopConfig:
+    """Budgets no test machine overruns (the test is of the logic, not of the timing)."""
+    return LoopConfig(late_budget=10.0, lost_timeout=60.0, spin=0.0, **kw)
+
+
+def make(link: FakeLink, **kw) -> RealtimeLoop:
+    return RealtimeLoop(link, SPEC, config(**kw))
+
+
+def joint_controller(finish_after: int | None = None, q=Q0, kind=OutputKind.JOINT):
+    """A controller holding `q`; it ends the motion on update `finish_after`; `.calls` counts
+    its updates and `.dts` keeps the time steps it was given."""
+    calls, dts = [], []
+
+    def update(state, dt):
+        calls.append(int(state.message_id))
+        dts.append(dt)
+        if finish_after is not None and len(calls) >= finish_after:
+            return MotionFinished(q)
+        return q
+
+    c = CallbackController(update, kind, name="holder")
+    c.calls, c.dts = calls, dts
+    return c
+
+
+# -- ending ------------------------------------------------------------------------------------
+
+
+def test_motion_finished_ends_the_run_at_rest():
+    link = FakeLink()
+    loop = make(link)
+    c = joint_controller(finish_after=5)
+    state = loop.run(c)
+    assert len(c.calls) == 5  # not called again once it finished
+    assert link.sent, "no command was sent"
+    assert np.allclose(PACKING.unpack(link.sent[-1]["q_c"]), Q0)
+    assert state.message_id == link.state["message_id"]
+    assert loop.stats.count == len(link.sent)
+
+
+def test_a_controller_that_raises_stops_the_loop_with_its_error():
+    link = FakeLink()
+    loop = make(link)
+    calls = []
+
+    def update(state, dt):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("boom")
+        return Q0
+
+    with pytest.raises(ControlError, match="raised RuntimeError: boom") as err:
+        loop.run(CallbackController(update, OutputKind.JOINT, name="thrower"))
+    assert isinstance(err.value.__cause__, RuntimeError)
+    assert len(calls) == 3  # the fault stops calling it: the shaper brings the arm to rest
+    assert loop.stats.controller_errors == 1
+    assert "thrower" in loop.stats.last_fault
+    assert len(link.sent) >= 3  # the cycle of the fault was answered too (held)
+
+
+def test_hold_policy_holds_a_faulty_cycle_and_goes_on():
+    link = FakeLink()
+    loop = make(link, on_controller_error=LoopPolicy.HOLD)
+    calls = []
+
+    def update(state, dt):
+        calls.append(1)
+        if len(calls) == 2:
+            return None  # no output this cycle
+        return MotionFinished(Q0) if len(calls) == 6 else Q0
+
+    loop.run(CallbackController(update, OutputKind.JOINT, name="gappy"))
+    assert len(calls) == 6
+    assert loop.stats.controller_errors == 1
+    # the held cycle was answered, at the position the arm was at
+    assert np.allclose(PACKING.unpack(link.sent[1]["q_c"]), Q0)
+
+
+def test_an_error_bit_stops_the_loop_with_the_bits_and_the_last_cycles():
+    def edit(state, k):
+        if k == 6:
+            state["errors"][0] = 1
+
+    link = FakeLink(edit=edit)
+    loop = make(link)
+    with pytest.raises(ControlError) as err:
+        loop.run(joint_controller())
+    assert err.value.error_bits
+    recent = loop.recent()
+    assert recent[-1][0].record["errors"].any()  # the last entry carries the error
+
+
+def test_the_robot_leaving_move_ends_the_motion():
+    def edit(state, k):
+        if k == 6:
+            state["robot_mode"] = int(wire.RobotMode.IDLE)
+
+    link = FakeLink(edit=edit)
+    with pytest.raises(MotionEnded, match="robot mode IDLE"):
+        make(link).run(joint_controller())
+
+
+# -- missing and odd states --------------------------------------------------------------------
+
+
+def test_a_missing_state_sends_nothing_and_is_counted():
+    link = FakeLink(states=8, timeouts={4, 5})
+    loop = make(link)
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    # every command answers the state just received, one command per state answered
+    assert [int(c["message_id"]) for c in link.sent] == link.answered
+    assert len(set(link.answered)) == len(link.answered)
+    assert loop.stats.resends == 2
+
+
+def test_a_lost_state_is_one_longer_step():
+    def edit(state, k):
+        if k == 4:
+            state["message_id"] += 2  # two states lost on the way
+
+    link = FakeLink(states=8, edit=edit)
+    c = joint_controller()
+    with pytest.raises(ScriptEnded):
+        make(link).run(c)
+    gaps = np.diff(c.calls)
+    assert sorted(set(gaps.tolist())) == [1, 3]
+    cycle = SPEC.cycle_time
+    assert c.dts[int(np.argmax(gaps)) + 1] == pytest.approx(3 * cycle)
+    assert c.dts[0] == pytest.approx(cycle)
+
+
+def test_a_stale_state_is_not_answered():
+    def edit(state, k):
+        if k == 5:
+            state["message_id"] -= 2  # an old datagram, duplicated or reordered
+        elif k == 6:
+            state["message_id"] += 2
+
+    link = FakeLink(states=8, edit=edit)
+    loop = make(link)
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    ids = [int(c["message_id"]) for c in link.sent]
+    assert ids == sorted(set(ids))
+    assert loop.stats.stale == 1
+
+
+def test_stop_requested_brings_the_motion_to_rest():
+    link = FakeLink()
+    loop = make(link)
+    loop.on_cycle = lambda sent: setattr(loop, "stop_requested", loop.stats.count >= 4)
+    c = joint_controller()
+    loop.run(c)
+    assert len(c.calls) == 4
+
+
+# -- output kinds --------------------------------------------------------------------------------
+
+
+def test_joint_output_fills_q_c_and_the_measured_pose():
+    q = Q0 + 0.001
+    link = FakeLink()
+    make(link).run(joint_controller(finish_after=3, q=q))
+    last = link.sent[-1]
+    assert np.allclose(PACKING.unpack(last["q_c"]), q, atol=1e-9)
+    assert np.allclose(last["toolTobase_pos_c"], POSE0.ravel())
+    assert not last["tau_c"].any()
+
+
+def test_cartesian_output_fills_the_pose_and_the_elbow_angle():
+    pose = POSE0.copy()
+    pose[0, 3] += 0.0005
+
+    def update(state, dt):
+        out = CartesianTarget(pose, 0.3)
+        return MotionFinished(out) if state.message_id >= 4 else out
+
+    link = FakeLink(states=400)
+    make(link).run(CallbackController(update, OutputKind.CARTESIAN))
+    moving = link.sent[2]
+    assert moving["psi_valid"] == 1 and moving["psi_c"] == pytest.approx(0.3)
+    assert np.allclose(moving["q_c"], link.sent[0]["q_c"])  # the measured joints
+    assert np.allclose(link.sent[-1]["toolTobase_pos_c"].reshape(4, 4), pose, atol=1e-6)
+
+
+def test_a_plain_tuple_is_not_a_cartesian_output():
+    """(pose, psi) is refused with words that name the type to use, never sent."""
+    def update(state, dt):
+        return (POSE0, 0.3)
+
+    link = FakeLink(states=20)
+    loop = make(link)
+    with pytest.raises(ControlError, match=r"CartesianTarget\(pose, elbow\), not a tuple"):
+        loop.run(CallbackController(update, OutputKind.CARTESIAN))
+    assert all(c["psi_valid"] == 0 for c in link.sent)
+
+
+def test_cartesian_output_without_an_elbow_angle_leaves_psi_unset():
+    def update(state, dt):
+        return MotionFinished(POSE0) if state.message_id >= 3 else POSE0
+
+    link = FakeLink()
+    make(link).run(CallbackController(update, OutputKind.CARTESIAN))
+    assert all(c["psi_valid"] == 0 for c in link.sent)
+    assert np.allclose(link.sent[-1]["toolTobase_pos_c"], POSE0.ravel())
+
+
+def test_torque_output_fills_tau_c_only():
+    tau = np.full(SPEC.n, 0.0)
+    tau[0] = 0.001
+    link = FakeLink()
+    calls = []
+
+    def update(state, dt):
+        calls.append(1)
+        return MotionFinished(tau) if len(calls) >= 3 else tau
+
+    make(link).run(CallbackController(update, OutputKind.TORQUE))
+    first = link.sent[0]
+    assert PACKING.unpack(first["tau_c"])[0] != 0.0
+    assert not first["q_c"].any() and not first["toolTobase_pos_c"].any()
+    assert not link.sent[-1]["tau_c"].any()  # a torque motion ends at zero torque
+
+
+# -- hand-over and the host's view --------------------------------------------------------------
+
+
+def test_replace_hands_over_at_the_next_cycle():
+    link = FakeLink()
+    loop = make(link)
+    second = joint_controller(finish_after=3)
+
+    def update(state, dt):
+        if state.message_id == 3:
+            loop.replace(second)
+        return Q0
+
+    loop.run(CallbackController(update, OutputKind.JOINT, name="first"))
+    assert loop.controller is second and len(second.calls) == 3
+
+
+def test_replace_refuses_another_output_kind():
+    loop = make(FakeLink())
+    seen = []
+
+    def update(state, dt):
+        try:
+            loop.replace(CallbackController(lambda s, d: tau, OutputKind.TORQUE))
+        except ValueError as e:
+            seen.append(str(e))
+        return MotionFinished(Q0)
+
+    tau = np.zeros(SPEC.n)
+    loop.run(CallbackController(update, OutputKind.JOINT))
+    assert seen and "torque" in seen[0]
+
+
+def test_the_host_sees_each_cycle_and_every_unanswered_state():
+    link = FakeLink(states=10, timeouts={5})
+    cycles, unanswered = [], []
+    loop = RealtimeLoop(link, SPEC, config(), on_cycle=cycles.append,
+                        on_unanswered=lambda rec: unanswered.append(int(rec["message_id"])))
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    assert cycles.count(False) == 1 and cycles.count(True) == len(link.sent)
+    assert unanswered == [1]  # the first state: the motion starts on the next one
+    assert int(loop.state_record["message_id"]) == link.handed
+    assert int(loop.command_record["message_id"]) == link.answered[-1]
+    assert loop.stats.last_ns() == loop.stats.response_ns[loop.stats.count - 1]
