@@ -2,21 +2,19 @@
 actions (not selectable with switch_controller).
 
 params (built from a motion.MovePlan by params_of): `goal` (n joint positions, or 16 row-major
-pose values), `speed_factor` (0.001..1, motion.SpeedFactor), and for move_cartesian `elbow` (rad;
-NaN = free, 7-joint arms only). The move ends with MotionFinished; the loop then brings the arm to
-rest and the node sends StopMove.
+pose values), `speed_factor` (0.001..1, motion.SpeedFactor), and for move_cartesian `elbow` (rad,
+or None = free; 7-joint arms only). The move ends with MotionFinished; the loop then brings the
+arm to rest and the node sends StopMove.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.controllers.base import ControllerPlugin
 from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator, MovePlan, cycles_of
-from rci_driver.realtime.loop import MotionFinished, OutputKind
+from rci_driver.realtime.loop import CartesianTarget, MotionFinished, OutputKind
 
 
 class MoveJoints(ControllerPlugin):
@@ -57,19 +55,19 @@ class MoveCartesian(ControllerPlugin):
         super().__init__(spec, params, setpoint)
         goal = np.asarray(params["goal"], dtype=float).reshape(4, 4)
         self.generator = CartesianMotionGenerator(spec, params["speed_factor"], goal)
-        elbow = float(params.get("elbow", math.nan))
-        self.psi = elbow if math.isfinite(elbow) and spec.has_elbow else None
+        elbow = params.get("elbow")
+        self.elbow = float(elbow) if elbow is not None and spec.has_elbow else None
 
     @staticmethod
     def params_of(plan: MovePlan) -> dict:
         """The params that run a planned Cartesian move (plain values: they cross processes)."""
         return {"goal": plan.goal.ravel().tolist(), "speed_factor": float(plan.speed_factor),
-                "elbow": math.nan if plan.psi is None else float(plan.psi)}
+                "elbow": None if plan.psi is None else float(plan.psi)}
 
     def start(self, state) -> None:
         self.generator.start(state.toolTobase_pos_m.copy())
 
     def update(self, state, dt):
         pose, done = self.generator.step(cycles_of(dt, self.spec.cycle_time))
-        out = (pose, self.psi) if self.psi is not None else pose
+        out = pose if self.elbow is None else CartesianTarget(pose, self.elbow)
         return MotionFinished(out) if done else out

@@ -71,7 +71,8 @@ def control(robot, callback: Callable, kind: OutputKind | None = None,
     """The SDK's Control(callback): `callback(state, dt)` -> output or MotionFinished(output).
 
     The output kind follows the controller mode that start_move set (joint positions, a pose or
-    (pose, psi), or torques) unless `kind` says otherwise.
+    a realtime.loop.CartesianTarget (pose, elbow angle), or torques) unless `kind` says
+    otherwise.
     """
     if kind is None:
         mode = wire.ControllerMode(robot.read_state().controller_mode)
