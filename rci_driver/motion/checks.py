@@ -1,7 +1,8 @@
 """Input checks shared by the generators and the shapers: vectors, poses and joint goals.
 
-Each raises the caller's exception type (ValueError by default; the shapers pass ShapingError)
-with a message naming the field and the index, so a wrong command says where it is wrong.
+as_vector and as_pose raise the caller's exception type (ValueError by default; the shapers pass
+ShapingError) with a message naming the field and the index, so a wrong command says where it
+is wrong; check_joint_goal also names the joint and its limits.
 """
 
 from __future__ import annotations
