@@ -1,8 +1,9 @@
 """Reading the real-time process from the node: its status snapshot and its log ring.
 
-Each reader owns its buffer, so threads never share one (RealtimeProcess.status() reuses a single
-buffer). A snapshot read can collide with the child's write; it is retried a few times with a
-short sleep rather than failing (the child's write of a whole RobotState takes tens of µs).
+Each reader owns its buffer, so threads never share one and a read allocates nothing
+(RealtimeProcess.status() allocates a record per call). A snapshot read can collide with the
+child's write; it is retried a few times with a short sleep rather than failing (the child's
+write of a whole RobotState takes tens of µs).
 `LinkMonitor` walks the ring of every cycle the child handled and counts, during motion, the
 cycles not answered within a cycle time: message_id gaps and late responses.
 """

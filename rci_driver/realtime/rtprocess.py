@@ -64,6 +64,7 @@ from rci_driver.spec import load_spec
 __all__ = ["LOG_DTYPE", "SETPOINT_DTYPE", "SETPOINT_WIDTH", "STATUS_DTYPE", "RealtimeProcess",
            "SetpointReader", "build_controller"]
 
+
 def build_controller(factory: str, spec, params: dict, setpoint: SetpointReader) -> Controller:
     module, _, cls = factory.partition(":")
     obj = getattr(importlib.import_module(module), cls)

@@ -102,7 +102,7 @@ def test_behind_it_publishes_the_newest_state_and_counts_the_skipped(rig):
 
 def test_the_skipped_count_reaches_the_diagnostics(rig):
     from rci_driver.node import diagnostics
-    from rci_driver.realtime.rtprocess import STATUS_DTYPE
+    from rci_driver.realtime.records import STATUS_DTYPE
 
     pub, rtp, _ = rig
     log_states(rtp, range(1, 7))
