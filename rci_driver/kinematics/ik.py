@@ -227,7 +227,7 @@ class IKSolver:
 
     def _solve(self, T, q, psi, tol, max_iter, anchor=None, floor: float = 0.0):
         """One damped least squares run; returns (q, converged, (cost, |ep|, |er|, |epsi|)).
-        `floor` is added to the damping (ik_track: no large steps near a singularity).
+        `floor` is added to the damping (track: no large steps near a singularity).
 
         anchor (7-joint, no psi): the self-motion is spent pulling q towards it, so the result
         is the solution nearest to the anchor (to _NEAREST_TOL), not just any nearby one.
