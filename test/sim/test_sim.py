@@ -12,12 +12,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers import sim_fixture
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sim_client import RawClient
 
 from rci_driver import protocol as wire
-from rci_driver.sim import SimProcess
 
 C = wire.Command
 EYE = np.eye(4).ravel()
@@ -70,10 +70,7 @@ def _valid_fields(spec) -> dict:
     }
 
 
-@pytest.fixture(scope="module")
-def sim():
-    with SimProcess("xMatePro7") as s:
-        yield s
+sim = sim_fixture()
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import sim_fixture
 from sim_client import RawClient, drive, error_bits, realtime
 
 from rci_driver import protocol as wire
@@ -20,10 +21,7 @@ C = wire.Command
 B = wire.ErrorBit
 
 
-@pytest.fixture(scope="module")
-def sim():
-    with SimProcess("xMatePro7", loss_threshold=500) as s:
-        yield s
+sim = sim_fixture(loss_threshold=500)
 
 
 

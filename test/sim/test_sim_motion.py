@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import sim_fixture
 from sim_client import RawClient, drive, error_bits, realtime
 
 from rci_driver import protocol as wire
@@ -25,13 +26,9 @@ def joint1(q0, x: float) -> np.ndarray:
     return q0 + np.r_[x, np.zeros(len(q0) - 1)]
 
 
-@pytest.fixture(scope="module")
-def sim():
-    # The test process is not real-time: a generous loss threshold (bit 19 has its own tests)
-    # and start tolerance (a first answer that comes a few ms late starts a ramp a little in).
-    with SimProcess("xMatePro7", loss_threshold=500,
-                    extra_args=["--start-tolerance", "0.2"]) as s:
-        yield s
+# The test process is not real-time: a generous loss threshold (bit 19 has its own tests)
+# and start tolerance (a first answer that comes a few ms late starts a ramp a little in).
+sim = sim_fixture(loss_threshold=500, extra_args=["--start-tolerance", "0.2"])
 
 
 

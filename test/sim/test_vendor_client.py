@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import sim_fixture
 from sim_client import realtime
 from vendor_client import FINISHED, VendorClient, VendorError
 
@@ -141,10 +142,7 @@ TRAJECTORIES = {
 CASES = [(name, model) for name, (_, models) in TRAJECTORIES.items() for model in models]
 
 
-@pytest.fixture(scope="module", params=SEVEN + SIX)
-def model_sim(request):
-    with SimProcess(request.param, rt_priority=80) as sim:
-        yield sim
+model_sim = sim_fixture(vary=("model", SEVEN + SIX), rt_priority=80)
 
 
 def run_vendor(sim, name: str) -> tuple[dict, dict]:
