@@ -1,5 +1,5 @@
 """Tiny helpers shared by tests and benchmarks: loopback addresses, free ports, the ROS 2 env,
-waiting for a condition, and the one factory of simulator fixtures.
+waiting for a condition, the one factory of simulator fixtures and a Robot on a simulator.
 
 Import as `from helpers import ...` (test/ is on sys.path under pytest; bench scripts add it).
 """
@@ -80,6 +80,17 @@ def poll_until(condition: Callable[[], T], timeout: float, what: str, interval: 
             extra = f"; {detail()}" if detail is not None else ""
             raise AssertionError(f"timed out after {timeout} s waiting for {what}{extra}")
         time.sleep(interval)
+
+
+def connect_robot(sim, **kw):
+    """A Robot (rci_driver.client.robot) connected to the simulator `sim` (a SimProcess): its
+    address and port, the client endpoint it streams states to, its model; `kw` overrides."""
+    from rci_driver.client.robot import Robot
+
+    kw.setdefault("model", sim.model)
+    kw.setdefault("local_address", sim.client_address)
+    kw.setdefault("local_port", sim.client_port)
+    return Robot(sim.address, sim.port, **kw)
 
 
 def sim_fixture(model: str = "xMatePro7", *, scope: str = "module",

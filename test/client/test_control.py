@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import poll_until, sim_fixture
+from helpers import connect_robot, poll_until, sim_fixture
 
 from rci_driver import protocol as wire
 from rci_driver.client.robot import Robot
@@ -29,11 +29,6 @@ SIM_ARGS = ("--motors-on",)  # the simulator runs SCHED_FIFO 80 as the robot wou
 PRIO = 40  # below the simulator, as in the sim tests; timing is measured in bench/, not here
 CM = wire.ControllerMode
 MM = wire.StartMotionMode
-
-
-def connect(sim: SimProcess) -> Robot:
-    return Robot(sim.address, sim.port, local_address=sim.client_address,
-                 local_port=sim.client_port, model=sim.model)
 
 
 def wait_settled(robot: Robot, goal, tol: float, timeout: float = 2.0) -> np.ndarray:
@@ -74,7 +69,7 @@ sim = sim_fixture(vary=("command_policy", ["arrival", "first-per-id"]), extra_ar
 def robot(sim):
     sim.control.reset(motors_on=True)
     sim.control.set_hiccups(**HICCUPS, seed=3)
-    r = connect(sim)
+    r = connect_robot(sim)
     yield r
     r.close()
 
@@ -82,7 +77,7 @@ def robot(sim):
 @pytest.mark.parametrize("model", MODELS)
 def test_move_j_all_models(model):
     spec = load_spec(model)
-    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect(sim) as robot:
+    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect_robot(sim) as robot:
         q0 = robot.read_state().q.copy()
         goal = np.clip(q0 + 0.3 * np.sign(np.arange(spec.n) % 2 - 0.5), spec.q_min, spec.q_max)
         control.move_j(robot, goal, speed_factor=0.5, priority=PRIO)
@@ -273,7 +268,7 @@ def test_move_l_straight_line(sim, robot):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_move_l_all_models(model):
-    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect(sim) as robot:
+    with SimProcess(model, extra_args=SIM_ARGS) as sim, connect_robot(sim) as robot:
         goal = robot.read_state().toolTobase_pos_m.copy()
         goal[:3, 3] += [-0.04, 0.03, 0.05]
         control.move_l(robot, goal, speed_factor=0.5, priority=PRIO)

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import loopback_address, poll_until, sim_fixture
+from helpers import connect_robot, loopback_address, poll_until, sim_fixture
 
 from rci_driver import protocol as wire
 from rci_driver.client.robot import Robot
@@ -38,13 +38,6 @@ def rot_z(a: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
     T[:2, :2] = [[c, -s], [s, c]]
     T[:3, 3] = t
     return T
-
-
-def connect(sim: SimProcess, **kw) -> Robot:
-    kw.setdefault("model", sim.model)
-    kw.setdefault("local_address", sim.client_address)
-    kw.setdefault("local_port", sim.client_port)
-    return Robot(sim.address, sim.port, **kw)
 
 
 def requests(sim: SimProcess) -> int:
@@ -88,7 +81,7 @@ sim = sim_fixture(extra_args=SIM_ARGS)
 
 @pytest.fixture
 def robot(sim):
-    r = connect(sim)
+    r = connect_robot(sim)
     yield r
     r.close()
     reset(sim)
@@ -127,7 +120,7 @@ def test_nothing_listening_names_the_address():
 def test_no_state_stream_names_what_is_missing(sim):
     # states go to sim.client_port; listening on another port gets none
     with pytest.raises(NotConnected) as e:
-        connect(sim, local_port=0, state_timeout=0.2)
+        connect_robot(sim, local_port=0, state_timeout=0.2)
     msg = str(e.value)
     assert "no RobotState" in msg and sim.address in msg and "HMI" in msg
     assert sim.control.status()["counters"]["tcp_connections"] >= 1
@@ -151,7 +144,7 @@ def test_unknown_model_is_an_argument_error():
 
 
 def test_context_manager_closes(sim):
-    with connect(sim) as r:
+    with connect_robot(sim) as r:
         r.read_state()
     assert not r.tcp.connected
     with pytest.raises(NotConnected):
@@ -449,7 +442,7 @@ def test_load_robot_model(robot):
 
 def test_reboot_robot():
     with SimProcess("xMate7", extra_args=SIM_ARGS + ("--reboot-seconds", "0.3")) as sim:
-        robot = connect(sim)
+        robot = connect_robot(sim)
         try:
             robot.set_collision_behavior([10] * 6)
             robot.reboot_robot()
@@ -457,7 +450,7 @@ def test_reboot_robot():
                 robot.get_motor_state()
             robot.close()  # frees the UDP port for the new connection
             poll_until(lambda: not sim.control.status()["rebooting"], 5.0, "the reboot to end")
-            with connect(sim) as again:
+            with connect_robot(sim) as again:
                 assert again.read_state().message_id > 0
             assert settings(sim)["collision_thresholds"] == list(load_spec("xMate7").collision_max)
         finally:
@@ -566,7 +559,7 @@ any_sim = sim_fixture(vary=("model", MODELS), extra_args=SIM_ARGS)
 def test_every_model_packs_n_joints(any_sim):
     spec = load_spec(any_sim.model)
     n = spec.n
-    with connect(any_sim) as robot:
+    with connect_robot(any_sim) as robot:
         s = robot.read_state()
         assert s.n == n and s.q.shape == (n,) and s.tau_m.shape == (n,)
         if n == 6:

@@ -32,7 +32,7 @@ from fuzz_support import (
     split_stream,
     state_problem,
 )
-from helpers import loopback_address, sim_fixture
+from helpers import connect_robot, loopback_address, sim_fixture
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from raw_server import RawServer
@@ -40,7 +40,6 @@ from sim_client import RawClient, realtime
 
 from rci_driver import protocol as wire
 from rci_driver.client.link import TcpLink, UdpLink
-from rci_driver.client.robot import Robot
 from rci_driver.controllers import run as control
 from rci_driver.errors import CommandTimeout, ProtocolError
 from rci_driver.realtime.loop import MotionFinished
@@ -321,8 +320,7 @@ def test_client_loop_drops_spoofed_and_malformed_states(sim):
     unaffected, and no command goes anywhere but to the controller."""
     rng = random.Random(3)
     sim.control.reset(motors_on=True)
-    robot = Robot(sim.address, sim.port, local_address=sim.client_address,
-                  local_port=sim.client_port, model=sim.model)
+    robot = connect_robot(sim)
     spoofers = [udp_socket(other_loopback(sim.address, sim.client_address)),
                 udp_socket(sim.address)]
     for s in spoofers:

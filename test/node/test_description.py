@@ -10,11 +10,11 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from helpers import connect_robot, poll_until
 from urdf_parser_py.urdf import URDF
 
 from rci_driver.client.robot import Robot
@@ -152,8 +152,7 @@ def test_urdf_equals_what_the_simulator_reports(model):
     rng = np.random.default_rng(29)
     tool = random_tool(rng)
     with SimProcess(model, rt_priority=0) as sim:
-        robot = Robot(sim.address, sim.port, model=model, local_address=sim.client_address,
-                      local_port=sim.client_port)
+        robot = connect_robot(sim)
         try:
             robot.set_coor(tool)
             pm = pin.buildModelFromXML(urdf(spec, "", tool))
@@ -173,13 +172,11 @@ def test_urdf_equals_what_the_simulator_reports(model):
 
 def _state_at(robot: Robot, q: np.ndarray, timeout: float = 2.0):
     """The first state the controller sent after it was put at q."""
-    deadline = time.monotonic() + timeout
-    while True:
-        s = robot.read_state()
-        if np.abs(s.q - q).max() < 1e-12:
-            return s
-        if time.monotonic() > deadline:
-            raise AssertionError(f"the simulator did not report q = {q.tolist()} in {timeout} s")
+    def at_q():
+        s = robot.read_state()  # blocks until the next state: no pause between the reads
+        return s if np.abs(s.q - q).max() < 1e-12 else None
+
+    return poll_until(at_q, timeout, f"the simulator to report q = {q.tolist()}", interval=0.0)
 
 
 def test_bad_prefix_and_tool_are_refused_with_the_field_named():
