@@ -24,12 +24,26 @@ from rci_driver.errors import ArgumentError, RciError
 from rci_driver.motion import SpeedFactor, plan_cartesian_move, plan_joint_move
 from rci_driver.node import convert
 from rci_driver.node.threads import offload
+from rci_driver.realtime.messages import Failed
 from rci_msgs.action import MoveCartesian, MoveJoints
 
 FEEDBACK_PERIOD = 0.05
 JOINT_TOLERANCE = 2e-3  # rad: "reached"
 POSITION_TOLERANCE = 2e-3  # m
 ROTATION_TOLERANCE = 5e-3  # rad
+
+
+def elbow_of_goal(value: float, spec) -> float | None:
+    """The goal's elbow angle (rad), or None when it is free: the message spells "free" as NaN,
+    which becomes None here, once, so no NaN goes on to the planning or the controller."""
+    elbow = float(value)
+    if math.isnan(elbow):
+        return None
+    if not math.isfinite(elbow):
+        raise ArgumentError("elbow", elbow, "-pi..pi rad, or NaN (free)", problem="is not finite")
+    if not spec.has_elbow:
+        raise ArgumentError("elbow", elbow, f"NaN (the 6-joint {spec.model} has no elbow angle)")
+    return validate.scalar("elbow", elbow, -math.pi, math.pi, "rad")
 
 
 class Actions:
@@ -107,17 +121,8 @@ class Actions:
         try:
             T = pose_matrix("target", req.target.position, req.target.orientation)
             sf = SpeedFactor(req.speed_factor)
-            elbow = float(req.elbow)
-            if math.isfinite(elbow):
-                if not spec.has_elbow:
-                    raise ArgumentError("elbow", elbow, "NaN (the 6-joint "
-                                        f"{spec.model} has no elbow angle)")
-                validate.scalar("elbow", elbow, -math.pi, math.pi, "rad")
-            elif not math.isnan(elbow):
-                raise ArgumentError("elbow", elbow, "-pi..pi rad, or NaN (free)",
-                                    problem="is not finite")
-            psi = elbow if math.isfinite(elbow) else None
-            plan = plan_cartesian_move(d.robot.model, d.state().q.copy(), T, sf, psi, "target")
+            elbow = elbow_of_goal(req.elbow, spec)
+            plan = plan_cartesian_move(d.robot.model, d.state().q.copy(), T, sf, elbow, "target")
         except (RciError, ValueError) as e:
             result.message = str(e)
             return "aborted", result
@@ -169,8 +174,8 @@ class Actions:
                 gh.publish_feedback(fb)
         restored = m.end_move()
         state = d.state()
-        if ev[0] == "failed":
-            return "aborted", f"{plugin} failed: {ev[2]}{restored}", state
+        if isinstance(ev, Failed):
+            return "aborted", f"{plugin} failed: {ev.text}{restored}", state
         if canceled:
             return "canceled", f"canceled: brought to rest{restored}", state
         if m.user_stopped:
