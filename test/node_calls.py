@@ -62,6 +62,13 @@ def wait_subscribed(*publishers, timeout: float = 5.0) -> None:
         poll_until(pub.get_subscription_count, timeout, f"a subscriber of {pub.topic_name}")
 
 
+def set_params_ok(rig, **values) -> None:
+    """Set node parameters that must be accepted: a restore in a `finally` that failed unseen
+    would leave the module's next test another node."""
+    results = rig.set_params(**values)
+    assert all(r.successful for r in results), [(k, r.reason) for k, r in zip(values, results)]
+
+
 def switch(rig, name: str) -> S.SwitchController.Response:
     r = rig.call(S.SwitchController, "switch_controller", name=name)
     assert r.success, (r.message, status(rig)["last_error"])

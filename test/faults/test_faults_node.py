@@ -29,6 +29,7 @@ from fault_support import (  # noqa: E402
     wait_diagnostic,
     wait_for,
 )
+from node_calls import set_params_ok  # noqa: E402
 
 from rci_driver.spec import load_spec  # noqa: E402
 
@@ -76,7 +77,7 @@ def test_tcp_dropped_when_idle_first_call_says_so_then_it_reconnects(rig):
         r = rig.call(S.GetMotorState, "get_motor_state")
         assert r.success and r.on, r.message
     finally:
-        rig.set_params(io_rate=10.0)
+        set_params_ok(rig, io_rate=10.0)
 
 
 def test_reboot_services_say_not_connected_then_it_resumes_by_itself(rig):
@@ -187,7 +188,7 @@ def test_limit_violated_by_a_plugin(rig):
                      lower=list(SPEC.q_min), auto_limit=False)
         assert r.success, r.message
     finally:
-        rig.set_params(**{"controllers.test_sine.amplitude": 0.05})
+        set_params_ok(rig, **{"controllers.test_sine.amplitude": 0.05})
     recover(rig, restored="test_sine")
 
 

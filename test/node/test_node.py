@@ -20,7 +20,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
-from node_calls import status  # noqa: E402
+from node_calls import set_params_ok, status  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -184,7 +184,7 @@ def test_publish_rate_changes_at_run_time(rig):
         fixed = rig.set_params(robot_model="xMate3")
         assert not fixed[0].successful and "restart" in fixed[0].reason
     finally:
-        rig.set_params(tcp_pose_rate=RATES["tcp_pose_rate"])
+        set_params_ok(rig, tcp_pose_rate=RATES["tcp_pose_rate"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,7 +333,7 @@ def test_bad_requests_are_refused_before_sending(rig):
         assert after["settings"] == before["settings"]
         assert after["last_rejection"] == before["last_rejection"]
     finally:
-        rig.set_params(io_rate=RATES["io_rate"])
+        set_params_ok(rig, io_rate=RATES["io_rate"])
 
 
 def test_refusals_by_robot_state(rig):

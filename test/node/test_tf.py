@@ -149,7 +149,8 @@ def test_tf_composes_to_the_measured_tcp_pose(rig):
             for rec in (tf, tcp, js):
                 rig.client.destroy_subscription(rec.sub)
     finally:
-        rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+        r = rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+        assert r.success, r.message
 
 
 def test_description_follows_set_tcp_and_is_read_only(rig):
@@ -170,7 +171,8 @@ def test_description_follows_set_tcp_and_is_read_only(rig):
         assert not res[0].successful and "generated from config/robots" in res[0].reason
         assert parameter(rig, "robot_description") == want
     finally:
-        rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+        r = rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+        assert r.success, r.message
     early.wait(lambda m: m.data == urdf(SPEC, PREFIX), timeout=10.0)
 
 
@@ -238,6 +240,7 @@ def test_description_follows_set_load(rig):
         assert abs(com[2] - want) < 1e-12
         assert parameter(rig, "robot_description") == m.data
     finally:
-        rig.call(S.SetLoad, "set_load", mass=0.0, center=[0.0, 0.0, 0.0],
-                 inertia=[0.0, 0.0, 0.0])
+        r = rig.call(S.SetLoad, "set_load", mass=0.0, center=[0.0, 0.0, 0.0],
+                     inertia=[0.0, 0.0, 0.0])
+        assert r.success, r.message
     desc.wait(lambda m: mass_of(m) == base_mass, timeout=10.0)
