@@ -1,7 +1,8 @@
-"""A client that behaves as the vendor's v1.3.1 client does, written from rci-wire.md section 6
-(not from anyone's code), to test the simulated controller against the vendor's behaviour.
+"""A client that behaves as the vendor's v1.3.1 client does, written from a description of its
+real-time loop (not from anyone's code), to test the simulated controller against the vendor's
+behaviour.
 
-What it copies, item by item of section 6: it binds the UDP port the states stream to (1);
+What it copies, item by item of that loop: it binds the UDP port the states stream to (1);
 `start_move` sends StartMove, sleeps 1 s, then reads states until they show the requested modes
 (2); `control` runs the callback once per received state AND once per 1 ms receive timeout, with
 the last state, sending that output with the same message_id (3); any error bit stops it with
@@ -44,7 +45,8 @@ class RunStats:
 
 
 class LowPass:
-    """First-order low-pass on the commands, seeded with the first (rci-wire.md 6.8)."""
+    """First-order low-pass on the commands, seeded with the first (100 Hz by default, 1000 Hz
+    off), as the vendor client filters every command before sending it."""
 
     def __init__(self, cutoff_hz: float = 100.0, h: float = 0.001) -> None:
         self.gain = h / (h + 1.0 / (2.0 * math.pi * cutoff_hz)) if cutoff_hz < 1000 else 1.0
@@ -79,7 +81,7 @@ class VendorClient(RawClient):
         spills into the next: a cycle without a sample.)"""
         super().__init__(sim)
         # a plain socket's default buffer (212992 bytes): it holds the ~90-230 states that queue
-        # during StartMove's sleep, the burst the vendor client answers first (rci-wire.md 6.7)
+        # during StartMove's sleep, the burst the vendor client answers first
         self.udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 106496)  # the kernel doubles it
         self.recv_state(1.0)  # (1) the controller is already streaming
         self.cutoff_hz = cutoff_hz

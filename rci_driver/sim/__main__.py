@@ -74,8 +74,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--command-policy", choices=COMMAND_POLICIES,
                    default=d["command_policy"].default,
                    help="which command runs each cycle: the newest arrival whatever its id "
-                        "(arrival, rci-wire.md 6.7) or the first per id (first-per-id, the "
-                        "earlier rule) (default %(default)s)")
+                        "(arrival: a repeated message_id is the client's next sample) or the "
+                        "first per id (first-per-id, the earlier rule) (default %(default)s)")
     p.add_argument("--arm-timeout", type=float, default=d["arm_timeout"].default,
                    help="s after StartMove until loss counting starts without a command "
                         "(default %(default)s)")

@@ -94,8 +94,8 @@ class ControlHandler:
             "model": r.spec.model,
             "joints": r.n,
             "message_id": int(r.message_id),
-            "last_sent_id": int(r.last_sent_id),
-            "last_executed_id": int(r.last_executed_id),
+            "last_sent_id": int(r.inbox.last_sent_id),
+            "last_executed_id": int(r.inbox.last_executed_id),
             "cycle": int(r.cycle),
             "uptime_s": round(time.monotonic() - srv.started, 3),
             "robot_mode": r.robot_mode.name,
@@ -106,8 +106,8 @@ class ControlHandler:
             "moving": r.moving,
             "dragging": r.dragging,
             "rebooting": r.rebooting,
-            "armed": r.armed,
-            "consecutive_misses": r.consecutive_misses,
+            "armed": r.loss.armed,
+            "consecutive_misses": r.loss.misses,
             "errors": wire.error_names(r.errors),
             "error_bits": [int(i) for i in np.flatnonzero(r.errors)],
             "last_error": r.last_error,
@@ -121,7 +121,7 @@ class ControlHandler:
             "external_wrench_estimate": _list(ph.f_est),
             "do": list(r.do),
             "di": list(r.di),
-            "success_rate": r.success_rate,
+            "success_rate": r.loss.success_rate,
             "settings": {
                 "tcp": _list(r.model.flange_T_tcp.ravel()),
                 "load": {"mass": mass, "center": _list(com), "inertia": _list(inertia.ravel())},
@@ -139,13 +139,13 @@ class ControlHandler:
             },
             "counters": dict(r.counters),
             "command_policy": o.command_policy,
-            # rci-wire.md 6.7 in four numbers (docs/sim.md, "Which command runs")
+            # the command policy in four numbers (docs/sim.md, "Which command runs")
             "command_timing": {"stale_at_start": r.counters["stale_at_start"],
                                "resends_executed": r.counters["resends_executed"],
                                "superseded": r.counters["superseded"],
                                "missed": r.counters["missed_cycles"]},
             "requests": dict(srv.requests),
-            "raw_sent": srv.raw_sent,
+            "raw_sent": srv.udp.raw_sent,
             "faults": srv.faults.as_dict(),
             "stream_paused": time.monotonic() < srv.faults.pause_until,
             "timing_us": {
@@ -269,7 +269,7 @@ class ControlHandler:
 
     def op_reset_counters(self) -> None:
         self.server.requests.clear()
-        self.server.raw_sent = 0
+        self.server.udp.raw_sent = 0
         r = self.server.robot
         for k in r.counters:
             r.counters[k] = 0

@@ -111,11 +111,12 @@ HICCUP_MODES = ("delay", "burst")
 
 class Hiccups:
     """Now and then the state stream stalls for a few ms, as when a state reaches the client late
-    (rci-wire.md 6.3: the vendor client then re-sends). Every `every` s (uniformly 0.5..1.5 times
-    that) a hiccup of min..max s starts. Mode "delay": no state goes out during it and the
-    controller's message_id waits, so the state that ends it carries the next id, late (what the
-    vendor's own log shows). Mode "burst": the states are held and go out together at its end (a
-    queue on the way), ids unchanged. The controller goes on running commands meanwhile."""
+    (the vendor client then sends its next sample with the same message_id again). Every
+    `every` s (uniformly 0.5..1.5 times that) a hiccup of min..max s starts. Mode "delay": no
+    state goes out during it and the controller's message_id waits, so the state that ends it
+    carries the next id, late (what the vendor's own log shows). Mode "burst": the states are
+    held and go out together at its end (a queue on the way), ids unchanged. The controller goes
+    on running commands meanwhile."""
 
     def __init__(self, seed: int | None = 0) -> None:
         self.rng = random.Random(seed)

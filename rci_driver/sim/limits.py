@@ -1,10 +1,13 @@
-"""The controller's checks of every received command and of the measured motion (manual section 4).
+"""The controller's checks of every received command and of the measured motion: the joint
+position, velocity, acceleration and jerk limits, torque and torque rate, the TCP velocity,
+acceleration and jerk limits, the Cartesian limit box and the elbow angle range (the model's
+values in rci_driver.spec).
 
 Each check returns None or a Violation (error bit + a sentence naming joint, value and limit);
 the sentence is only built when something is wrong, so the hot path is a few numpy operations
 on preallocated 7-arrays. Derivatives are divided differences between consecutive *executed*
 commands over the time between them: (stamp - stamp_prev) * cycle time, where the stamp is the
-controller cycle the command ran in (command policy "arrival", rci-wire.md 6.7) or the id of the
+controller cycle the command ran in (command policy "arrival", sim/inbox.py) or the id of the
 state it answers (the earlier "first-per-id" policy). `stamp` defaults to the id.
 """
 
@@ -15,12 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rci_driver.geometry import pose_defect
 from rci_driver.protocol import ERROR_NAMES, ErrorBit
 from rci_driver.spec import RobotSpec
-
-POSE_TOLERANCE = 1e-5  # as the vendor client (rci-wire.md section 2) and model.pose_problem
-_EYE3 = np.eye(3)
-_BOTTOM = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -42,19 +42,10 @@ def _first_over(values: np.ndarray, limit: np.ndarray) -> int:
 
 
 def pose_problem_fast(T: np.ndarray) -> str | None:
-    """None for a valid 4x4 rigid transform; else why not. Cheap enough for every cycle."""
-    if not np.abs(T[3] - _BOTTOM).max() <= POSE_TOLERANCE:
-        return f"bottom row {T[3].tolist()} is not (0, 0, 0, 1)"
-    R = T[:3, :3]
-    err = np.abs(R.T @ R - _EYE3).max()
-    if not err <= 2 * POSE_TOLERANCE:  # also catches NaN
-        return f"rotation is not orthonormal (max |R^T R - I| = {err:.3g})"
-    if not np.isfinite(T[:3, 3]).all():
-        return f"translation {T[:3, 3].tolist()} is not finite"
-    a, b, c, d, e, f, g, h, i = R.ravel().tolist()
-    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0.0:
-        return "rotation is a reflection (determinant -1)"
-    return None
+    """None for a valid 4x4 rigid transform; else why not (geometry's check: the tolerance of
+    every layer, plain floats, cheap enough for every cycle)."""
+    defect = pose_defect(T)
+    return None if defect is None else defect.summary
 
 
 class Derivatives:
@@ -146,7 +137,7 @@ class CartesianBox:
 
 
 class CommandChecks:
-    """The checks of manual section 4 for one motion's command stream."""
+    """The limit checks of one motion's command stream, and of the measured motion."""
 
     def __init__(self, spec: RobotSpec, cycle: float, margin: float, start_tolerance: float,
                  strict_start: bool) -> None:
@@ -171,7 +162,6 @@ class CommandChecks:
         self.box = CartesianBox()
         self._last_T = np.eye(4)
         self._pose_x = np.zeros(6)
-        self.executed = 0  # commands executed in this motion
 
     def set_soft_limits(self, lower: np.ndarray, upper: np.ndarray) -> None:
         self.q_lo = np.array(lower, dtype=float)
@@ -179,7 +169,6 @@ class CommandChecks:
 
     def start(self, q_meas: np.ndarray, T_meas: np.ndarray) -> None:
         """A new motion: forget the history (strict: assume it starts at rest where it is)."""
-        self.executed = 0
         self._last_T[:] = T_meas
         self._pose_x[:3] = T_meas[:3, 3]
         self._pose_x[3:] = 0.0

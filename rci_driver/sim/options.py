@@ -1,7 +1,8 @@
 """Every knob and every inferred policy of the simulated controller, in one place.
 
-rci-wire.md marks what a real controller does with commands as *inferred*; each such choice is a
-field here (documented in docs/sim.md), so a test or the CLI can change it without code changes.
+What a real controller does with the commands it receives is not published, only inferred from
+how the vendor's client behaves; each such choice is a field here (documented in docs/sim.md), so
+a test or the CLI can change it without code changes.
 """
 
 from __future__ import annotations
@@ -45,9 +46,10 @@ class SimOptions:
     seed: int = 0
     cycle_time: float = 0.001
     spin_us: float = 0.0  # busy-wait this long before each deadline (0 = sleep only)
-    # -- motion start and command acceptance (rci-wire.md sections 6 and 7, inferred) ------------
+    # -- motion start and command acceptance (inferred; sim/inbox.py) ----------------------------
     # "arrival": each cycle runs the newest command that arrived since the last cycle, whatever
-    # its id (rci-wire.md 6.7); "first-per-id": the earlier rule, the first command per id runs
+    # its id (a repeated id is the client's next sample); "first-per-id": the earlier rule, the
+    # first command per id runs
     command_policy: str = "arrival"
     arm_timeout: float = 2.0  # s after StartMove: loss counting starts then if no command came
     start_tolerance: float = 0.02  # first command vs measured (rad per joint; m and rad for poses)

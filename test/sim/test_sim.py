@@ -1,7 +1,7 @@
 """The simulated controller over real loopback sockets: stream, TCP commands, replies, settings.
 
-The tables here restate rci-wire.md sections 3 and 4 independently of rci_driver.protocol, and the
-bytes checked are the ones the simulator actually sent.
+The tables here restate the message sizes and a few state offsets of RCI independently of
+rci_driver.protocol, and the bytes checked are the ones the simulator actually sent.
 """
 
 from __future__ import annotations
@@ -22,14 +22,14 @@ from rci_driver import protocol as wire
 C = wire.Command
 EYE = np.eye(4).ravel()
 
-# rci-wire.md section 3: id -> (request bytes, reply bytes)
+# the TCP messages: command id -> (request bytes, reply bytes), 10-byte header included
 TCP_SIZES = {
     0: (12, 11), 1: (11, 11), 2: (10, 11), 3: (12, 11), 4: (10, 11), 5: (163, 11), 6: (122, 11),
     7: (66, 11), 8: (66, 11), 9: (58, 11), 10: (138, 11), 11: (114, 11), 12: (58, 11),
     13: (34, 11), 14: (18, 11), 15: (10, 11), 16: (10, 1291), 17: (139, 11), 18: (59, 11),
     19: (12, 11), 20: (11, 12), 21: (12, 11), 22: (10, 11), 23: (10, 11), 24: (10, 11),
 }
-# rci-wire.md section 4: a few RobotState offsets, read with struct (not wire.py)
+# a few RobotState offsets, read with struct (not rci_driver.protocol)
 STATE_SIZE = 1247
 # one connection / socket serves all the examples of a fuzz test
 FIXTURE_OK = [HealthCheck.function_scoped_fixture]

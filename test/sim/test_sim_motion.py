@@ -180,9 +180,10 @@ def _first_per_id_checks(client, sim):
 
 
 def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
-    """rci-wire.md 6.7: at the start, answers to old states are skipped (stale at start) and
-    future ids ignored; once running, a resend with the same id and the next sample runs (a
-    resend executed), and of two commands in one cycle the newer runs (superseded)."""
+    """A command's time is its arrival: at the start, answers to old states are skipped (stale
+    at start) and future ids ignored; once running, a resend with the same id and the next
+    sample runs (a resend executed), and of two commands in one cycle the newer runs
+    (superseded)."""
     assert sim.control.status()["command_policy"] == "arrival"
     client.wait_state(lambda s: s["message_id"] > 100)  # room for the old ids below
     s0 = start(client, 0, 1)
@@ -466,7 +467,7 @@ def test_silence_after_start_move_until_the_arm_timeout():
                 client.close()
 
 
-# -- the vendor client's start (rci-wire.md 6.2 and 6.7) --------------------------------------
+# -- the vendor client's start (StartMove's 1 s sleep, then a burst of answers to old states) --
 
 
 def _vendor_s_curve(q0, t):

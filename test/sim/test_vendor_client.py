@@ -1,6 +1,6 @@
 """The vendor's kind of client and example trajectories against the simulated controller
-(issue 11; rci-wire.md 6.3, 6.7): with the state stream stalling 2-8 ms every few hundred ms,
-the client re-sends (same id, next sample) and the controller, timing commands by arrival, runs
+(issue 11): with the state stream stalling 2-8 ms every few hundred ms, the client re-sends
+(same id, next sample) and the controller, timing commands by arrival, runs
 every motion to the end. Under the earlier first-per-id rule the same run trips a reflex.
 
 Durations are shortened from the vendor's examples (2 s per motion instead of 10-20 s; the joint
