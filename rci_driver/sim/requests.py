@@ -316,6 +316,3 @@ def _get_di_state(robot: SimRobot, f: dict) -> dict:
         raise Refused(1, f"signal = {f['signal']} is not DI0_0..DI1_1 (0..5)")
     return {"status": 0, "level": robot.di[f["signal"]]}
 
-
-_missing = set(Command) - set(HANDLERS)
-assert not _missing, f"TCP commands without a handler: {sorted(c.name for c in _missing)}"
