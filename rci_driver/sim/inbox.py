@@ -26,6 +26,7 @@ class CommandInbox:
         self.counters = counters
         self.last_sent_id = -1  # the newest state gone out: commands may answer it
         self.last_executed_id = -1
+        self.open = False  # a motion runs: commands are candidates
         self.executed = 0  # commands run in this motion
         self._exec_cycle = 0  # the cycle the last command ran in
         self._stamp = 0  # the time of the command being run, in cycles (see take)
@@ -42,7 +43,8 @@ class CommandInbox:
         self._last_bytes = b""  # the last command run (arrival: copies of it are duplicates)
 
     def start_motion(self) -> None:
-        """StartMove: answers to the states before this one are stale."""
+        """StartMove: commands are taken from now on; answers to the states before are stale."""
+        self.open = True
         self.executed = 0
         self.last_executed_id = self.last_sent_id
 
@@ -51,15 +53,17 @@ class CommandInbox:
         self.last_sent_id = -1
         self.last_executed_id = -1
 
-    def clear(self) -> None:
+    def close(self) -> None:
+        """The motion ended: no command is a candidate any more."""
+        self.open = False
         self.has_candidate = self._has_carry = False
 
-    def offer(self, data, moving: bool, late: bool) -> None:
+    def offer(self, data, late: bool = False) -> None:
         """A datagram arrived: keep it if it is the best command for its cycle. `late`: it
         arrived after this cycle's deadline (the loop woke late), so it belongs to the next."""
         c = self.counters
         c["commands_received"] += 1
-        if self.arrival and moving and self.executed == 0 \
+        if self.arrival and self.open and self.executed == 0 \
                 and len(data) == wire.COMMAND_SIZE \
                 and int.from_bytes(data[:8], "big") < self.last_sent_id:
             # the vendor's start burst (~100 answers in one drain): skipped before decoding,
@@ -71,7 +75,7 @@ class CommandInbox:
         except wire.WireError:
             c["malformed_udp"] += 1
             return
-        if not moving:
+        if not self.open:
             c["idle_commands"] += 1
             return
         cid = int(self._incoming["message_id"])
@@ -171,9 +175,9 @@ class CommandInbox:
         self.executed += 1
         return self._stamp
 
-    def next_cycle(self, moving: bool) -> None:
+    def next_cycle(self) -> None:
         """The command that arrived after the last deadline is the next cycle's first candidate."""
-        if self.arrival and moving and self._has_carry:
+        if self.arrival and self.open and self._has_carry:
             self.candidate, self._carry = self._carry, self.candidate
             self.candidate_id = self._carry_id
             self.has_candidate = True

@@ -67,6 +67,9 @@ class SimRobot:
                                     options.start_tolerance, options.strict_start)
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.inbox = CommandInbox(options.command_policy == "arrival", self.counters)
+        # offer_command(data, late=False): a datagram arrived (late: after this cycle's deadline,
+        # so it belongs to the next); bound straight to the inbox, as it runs once per datagram
+        self.offer_command = self.inbox.offer
         self.loss = LossCounter(options, self.counters)
         self.executor = CommandExecutor(self.model, self.physics, self.checks, self.packing,
                                         options, q0)
@@ -129,10 +132,6 @@ class SimRobot:
         answer it from now on."""
         self.inbox.last_sent_id = self.message_id
 
-    def offer_command(self, data, late: bool = False) -> None:
-        """A datagram arrived (`late`: after this cycle's deadline; it belongs to the next)."""
-        self.inbox.offer(data, self.moving, late)
-
     def tick(self) -> None:
         """One cycle after the drain: run the chosen command, safety, physics, next state."""
         self.cycle += 1
@@ -150,7 +149,7 @@ class SimRobot:
                 v = self.loss.account(answered, self.cycle)
                 if v is not None:
                     self.reflex(v)
-        inbox.next_cycle(self.moving)
+        inbox.next_cycle()
         ph = self.physics
         if self.moving or self.dragging:
             # TCP velocity is bounded for Cartesian-space motion only: joint modes are held to
@@ -249,7 +248,7 @@ class SimRobot:
         self.dragging = False
         self.ctrl = None
         self.motion = None
-        self.inbox.clear()
+        self.inbox.close()
         self.executor.end()
 
     def _power_off(self) -> None:
