@@ -1,12 +1,12 @@
 """The simulated controller's state and life, without I/O: motors, motions and hand guiding,
 reflexes and stops, settings, and the 1 ms cycle that ties the parts together.
 
-The server calls, once per cycle: `mark_sent()` after the state went out, `offer_command()` for
-each datagram that arrived (sim/inbox.py keeps the one to run), the TCP handlers
-(sim/requests.py) for each request, then `tick()`, which runs the chosen command
-(sim/execute.py), counts a missed cycle (sim/loss.py), checks the measured motion, steps the
-physics and fills the next state (sim/report.py). Every policy the protocol leaves open is
-documented in docs/sim.md and tunable in SimOptions.
+The server calls, once per cycle: `offer_command()` for each datagram that arrived (sim/inbox.py
+keeps the one to run), `mark_sent()` once the state went out, the TCP handlers (sim/requests.py)
+for each request, then `tick()`, which runs the chosen command (sim/execute.py), counts a
+missed cycle (sim/loss.py), checks the measured motion, steps the physics and fills the next
+state (sim/report.py). Every policy the protocol leaves open is documented in docs/sim.md and
+tunable in SimOptions.
 """
 
 from __future__ import annotations
