@@ -49,7 +49,7 @@ rci_driver:
     controller: ""                   # plugin started at start-up ("": none; needs the motors on)
     controllers:                     # per-plugin parameters: controllers.<plugin>.<name>
       joint_position:
-        speed_factor: 0.5            # share of the joint velocity/acceleration/jerk limits (0.01..1)
+        speed_factor: 0.5            # share of the joint velocity/acceleration/jerk limits (0.001..1)
         trajectory_rate: 100.0       # Hz at which a JointTrajectory is sampled into targets
       joint_impedance:
         speed_factor: 0.5

@@ -96,7 +96,8 @@ class StatePublisher:
         """Stop publishing, then hand what is left in the ring to the recorder: after the
         real-time child has stopped (Driver.close), that is the end of the session."""
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.ident is not None:  # not started when the driver failed before start()
+            self._thread.join(2.0)
         if self.recorder is not None and not self._thread.is_alive():
             while True:
                 records, self._tail, lost = self.rtp.read_log(self._tail, BATCH)

@@ -13,10 +13,11 @@ import pinocchio as pin
 
 from rci_driver import protocol as wire
 from rci_driver.kinematics import IKError, RobotModel
+from rci_driver.numeric import lag_gain
 from rci_driver.protocol import ControllerMode, ErrorBit
 from rci_driver.sim.limits import CommandChecks, Violation, pose_problem_fast
 from rci_driver.sim.options import SimOptions
-from rci_driver.sim.physics import Mode, Physics, lowpass_alpha
+from rci_driver.sim.physics import Mode, Physics
 
 C = ControllerMode
 JOINT_MODES = (C.JOINT_POSITION, C.JOINT_IMPEDANCE)
@@ -78,10 +79,10 @@ class CommandExecutor:
 
     def set_filters(self, joint_hz: float, cartesian_hz: float, torque_hz: float) -> None:
         h = self.h
-        self.joint_filter.alpha = lowpass_alpha(joint_hz, h)
-        self.cart_filter.alpha = lowpass_alpha(cartesian_hz, h)
+        self.joint_filter.alpha = lag_gain(joint_hz, h)
+        self.cart_filter.alpha = lag_gain(cartesian_hz, h)
         self._pose_alpha = self.cart_filter.alpha
-        self.torque_filter.alpha = lowpass_alpha(torque_hz, h)
+        self.torque_filter.alpha = lag_gain(torque_hz, h)
 
     def _filter_pose(self, T: np.ndarray) -> np.ndarray:
         a, Tf = self._pose_alpha, self._T_filtered

@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from rci_driver.kinematics import RobotModel
-from rci_driver.numeric import lag_gain as lowpass_alpha  # a continuous lag, sampled
+from rci_driver.numeric import lag_gain  # a continuous lag, sampled
 from rci_driver.protocol import DragSpace, DragType, FcFrameType
 from rci_driver.sim.options import SimOptions
 from rci_driver.spec import RobotSpec
@@ -75,7 +75,7 @@ class Physics:
         self.f_active = False
         self.f_est = np.zeros(6)
         self.tau_ext = np.zeros(n)  # J^T f_est: estimated external joint torques
-        self.sensor_alpha = lowpass_alpha(options.torque_sensor_hz, self.h)
+        self.sensor_alpha = lag_gain(options.torque_sensor_hz, self.h)
         # targets
         self.q_t = self.q.copy()
         self.dq_t = np.zeros(n)
@@ -130,7 +130,7 @@ class Physics:
         self.f_active = bool(np.any(self.f_ext != 0.0))
 
     def set_sensor_filter(self, cutoff_hz: float) -> None:
-        self.sensor_alpha = lowpass_alpha(cutoff_hz, self.h)
+        self.sensor_alpha = lag_gain(cutoff_hz, self.h)
 
     def teleport(self, q: np.ndarray) -> None:
         """Put the arm at q at rest (only while nothing runs; a test and setup aid)."""
