@@ -21,6 +21,7 @@ from rci_driver.motion import (
     plan_cartesian_move,
     plan_joint_move,
 )
+from rci_driver.realtime.hold import HoldUntilStopped
 from rci_driver.realtime.loop import (
     KIND_OF_CONTROLLER,
     CallbackController,
@@ -62,7 +63,8 @@ def run_controller(robot, controller: Controller, config: LoopConfig | None = No
     finally:
         if priority:
             make_normal()
-    robot.stop_move()
+    with HoldUntilStopped(robot.udp, loop.command_record):  # no missed cycles before StopMove
+        robot.stop_move()
     return final
 
 
@@ -190,7 +192,11 @@ class JointStreamer:
         if self._thread is not None:
             self._thread.join(5.0)
         try:
-            self.robot.stop_move()
+            if self.error is None and self.loop is not None and not self.running:  # at rest: hold
+                with HoldUntilStopped(self.robot.udp, self.loop.command_record):
+                    self.robot.stop_move()
+            else:
+                self.robot.stop_move()
         except RciError:
             if self.error is None:
                 raise

@@ -226,6 +226,28 @@ def test_loss_burst_raises_instability(sim, robot):
     assert info.value.error_bits == ["kInstabilityDetection"]
 
 
+def test_a_slow_stop_move_trips_no_reflex(sim, robot, monkeypatch):
+    """StopMove may take longer than the loss threshold (a busy host, a slow network): the arm is
+    held until the controller has taken it, so no bit 19, and the next motion starts."""
+    stop_move = robot.stop_move
+
+    def slow_stop_move():
+        time.sleep(1.5 * sim.loss_threshold * robot.spec.cycle_time)  # the scenario: a slow TCP
+        stop_move()
+
+    monkeypatch.setattr(robot, "stop_move", slow_stop_move)
+    sim.control.reset_counters()
+    q0 = robot.read_state().q.copy()
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, lambda state, dt: MotionFinished(q0), priority=PRIO)
+    assert errors(sim) == []
+    assert sim.control.status()["counters"]["longest_miss_run"] < sim.loss_threshold
+    monkeypatch.undo()
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)  # refused after a reflex
+    control.control(robot, lambda state, dt: MotionFinished(q0), priority=PRIO)
+    assert errors(sim) == []
+
+
 def test_short_loss_burst_is_survived(sim, robot):
     q0 = robot.read_state().q.copy()
     calls = [0]

@@ -241,6 +241,6 @@ def test_description_follows_set_load(rig):
         assert parameter(rig, "robot_description") == m.data
     finally:
         r = rig.call(S.SetLoad, "set_load", mass=0.0, center=[0.0, 0.0, 0.0],
-                     inertia=[0.0, 0.0, 0.0])
+                     inertia=[0.0] * 9)  # the field is float64[9]
         assert r.success, r.message
     desc.wait(lambda m: mass_of(m) == base_mass, timeout=10.0)

@@ -1,0 +1,50 @@
+"""Holding the arm from the end of a motion until the controller has taken StopMove.
+
+The vendor client stops answering when a motion finishes and only then sends StopMove over TCP;
+the controller counts every cycle in between as missed. A StopMove that takes longer than the
+loss threshold (a busy host, a slow network, a descheduled process) then ends the motion in the
+instability reflex (bit 19), and the next StartMove is refused ("reflex aborted"). Answering
+each state with the motion's last command - at rest: the loop brought the arm there before it
+returned - until StopMove is acknowledged removes that race at no cost.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from rci_driver import protocol as wire
+
+POLL = 0.005  # s: how long one wait for a state may take (the stop is seen within it)
+
+
+class HoldUntilStopped:
+    """`with HoldUntilStopped(robot.udp, loop.command_record): robot.stop_move()`."""
+
+    def __init__(self, link, last_command: np.ndarray) -> None:
+        self._link = link
+        self._command = np.array(last_command, copy=True)
+        self._state = wire.new_state()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rci-hold", daemon=True)
+        self.answered = 0
+
+    def __enter__(self) -> HoldUntilStopped:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def _run(self) -> None:
+        link, state, cmd = self._link, self._state, self._command
+        try:
+            while not self._stop.is_set():
+                if link.recv_state(state, POLL):
+                    cmd["message_id"] = state["message_id"]
+                    link.send_command(cmd)
+                    self.answered += 1
+        except Exception:  # noqa: BLE001 - a closed link ends the hold; StopMove says the rest
+            return
