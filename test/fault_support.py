@@ -68,18 +68,27 @@ def wait_diagnostic(rig: NodeUnderTest, name: str, predicate, timeout: float = 5
     return diagnostic(m, name)
 
 
-def failed_state(rig: NodeUnderTest, name: str, timeout: float = 5.0):
-    """The controller_state message that reports `name` failed."""
-    return rig.controller_state.wait(lambda m: m.name == name and m.status == "failed",
-                                     timeout=timeout)
+def failed_state(rig: NodeUnderTest, name: str, timeout: float = 5.0, after: int | None = None):
+    """The controller_state message that reports `name` failed: received after the mark `after`
+    (rig.controller_state.mark() taken before the fault) or, without one, after the newest
+    message that reported it running - never a failure from before a recovery."""
+    states = rig.controller_state
+    if after is None:
+        msgs = list(states.messages)
+        after = next((i + 1 for i in range(len(msgs) - 1, -1, -1)
+                      if msgs[i].name == name and msgs[i].status == "running"), 0)
+    return states.wait(lambda m: m.name == name and m.status == "failed", timeout=timeout,
+                       after=after)
 
 
 def recover(rig: NodeUnderTest, restored: str | None = None):
     """error_recovery, which must succeed (and restore `restored` when given)."""
+    mark = rig.controller_state.mark()
     r = rig.call(Trigger, "error_recovery")
     assert r.success, r.message
     if restored:
         assert f"restored: started {restored}" in r.message, r.message
-        rig.controller_state.wait(lambda m: m.name == restored and m.status == "running")
+        rig.controller_state.wait(lambda m: m.name == restored and m.status == "running",
+                                  after=mark)
         wait_for(lambda s: s["moving"] and not s["errors"], rig, what=f"{restored} moving")
     return r

@@ -67,10 +67,16 @@ class Recorder:
             self.messages.clear()
             self.times.clear()
 
-    def wait(self, predicate=lambda m: True, timeout: float = 5.0):
-        """The first message (already received or new) that satisfies predicate."""
+    def mark(self) -> int:
+        """How many messages are kept now: `wait(..., after=mark)` then sees only later ones."""
+        with self._cond:
+            return len(self.messages)
+
+    def wait(self, predicate=lambda m: True, timeout: float = 5.0, after: int = 0):
+        """The first message (already received or new; with `after`, received after that mark)
+        that satisfies predicate."""
         deadline = time.monotonic() + timeout
-        seen = 0
+        seen = after
         with self._cond:
             while True:
                 msgs = list(self.messages)

@@ -36,8 +36,9 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
         switch(rig, "test_sine")
         time.sleep(0.5)  # the scenario: the bag holds half a second of motion before the faults
         t_first = time.time()
+        mark = rig.controller_state.mark()
         rig.sim.control.loss_burst(LOSS_THRESHOLD * 3, direction="command")
-        failed_state(rig, "test_sine")
+        failed_state(rig, "test_sine", after=mark)
         recover(rig, restored="test_sine")
         rig.sim.control.loss_burst(30, direction="state")  # lost on the way: not recorded
         wait_for(lambda s: s["faults"]["state"]["burst_remaining"] == 0, rig,
@@ -48,8 +49,9 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
         wait_for(lambda s: s["counters"]["tcp_connections"] > connections, rig,
                  what="the node's new TCP connection")
         time.sleep(0.5)  # as above
+        mark = rig.controller_state.mark()
         rig.sim.control.estop("ESTOP")
-        failed_state(rig, "test_sine")
+        failed_state(rig, "test_sine", after=mark)
         rig.sim.control.release_estop()
         recover(rig, restored="test_sine")
         assert rig.call(Trigger, "stop_move").success
