@@ -170,7 +170,9 @@ def record_control_run(folder, model: str, hiccups: dict | None = None):
     spec = load_spec(model)
     rec = Recorder(folder, "control", model=model)
     rec.write_robot_model(spec)
-    with SimProcess(model, extra_args=("--motors-on",)) as sim:
+    # bit 19 after 100 missed cycles: this session is about what the bag keeps, not about loss,
+    # and a host that stalls the child for tens of ms must not end it
+    with SimProcess(model, extra_args=("--motors-on",), loss_threshold=100) as sim:
         rtp = RealtimeProcess(model, sim.address, sim.port, sim.client_address,
                               sim.client_port, priority=40)
         rtp.start()
