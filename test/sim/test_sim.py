@@ -6,13 +6,14 @@ rci_driver.protocol, and the bytes checked are the ones the simulator actually s
 
 from __future__ import annotations
 
+import select
 import socket
 import struct
 import time
 
 import numpy as np
 import pytest
-from helpers import sim_fixture
+from helpers import poll_until, sim_fixture
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sim_client import RawClient
@@ -85,6 +86,12 @@ def status(sim) -> dict:
     return sim.control.status()
 
 
+def queued_bytes(sock: socket.socket) -> int:
+    """How many bytes wait on `sock`, peeked (not consumed); 0 when nothing has arrived."""
+    readable, _, _ = select.select([sock], [], [], 0)
+    return len(sock.recv(4096, socket.MSG_PEEK)) if readable else 0
+
+
 # -- the stream ------------------------------------------------------------------------------------
 
 
@@ -131,8 +138,10 @@ def test_every_command_replies_exactly(client, sim, command):
     req = wire.encode_request(command, 4242, **fields)
     assert len(req) == TCP_SIZES[command][0]
     client.tcp.sendall(req)
-    time.sleep(0.01)
-    reply = client.tcp.recv(4096)  # one write of exactly the reply size
+    size = TCP_SIZES[command][1]
+    poll_until(lambda: queued_bytes(client.tcp) >= size, 2.0, f"the {size}-byte reply",
+               detail=lambda: f"{queued_bytes(client.tcp)} bytes queued")
+    reply = client.tcp.recv(4096)  # one write of exactly the reply size, nothing more
     assert len(reply) == TCP_SIZES[command][1]
     length, cid, cmd = struct.unpack_from(">HII", reply)
     assert (length, cid, cmd) == (TCP_SIZES[command][1], 4242, int(command))
@@ -144,7 +153,7 @@ def test_replies_split_requests_and_back_to_back(client):
     # a request split over two writes, and two requests in one write
     a = wire.encode_request(C.GET_MOTOR_STATE, 7)
     client.tcp.sendall(a[:3])
-    time.sleep(0.005)
+    time.sleep(0.005)  # the scenario: the rest of the request comes in a later TCP segment
     client.tcp.sendall(a[3:] + wire.encode_request(C.GET_SAFETY_STOP_STATE, 8))
     got = b""
     deadline = time.monotonic() + 2
@@ -255,9 +264,16 @@ def test_set_load_raises_the_measured_gravity_torque(client):
     before = client.packing.unpack(client.fresh_state()["tau_m"]).copy()
     assert client.status(C.SET_LOAD, mass=3.0, center=[0, 0, 0.05],
                          inertia=np.diag([1e-3] * 3).ravel()) == 0
-    time.sleep(0.05)
-    after = client.packing.unpack(client.fresh_state()["tau_m"])
-    assert abs(after[1]) > abs(before[1]) + 3.0  # 3 kg on a ~0.9 m lever: J2 carries more
+
+    seen = []
+
+    def loaded():  # 3 kg on a ~0.9 m lever: J2 carries more
+        seen[:] = [client.packing.unpack(client.fresh_state()["tau_m"]).copy()]
+        return abs(seen[0][1]) > abs(before[1]) + 3.0
+
+    poll_until(loaded, 2.0, "J2's measured torque to carry the load",
+               detail=lambda: f"J2 {seen[0][1]:.3f} Nm, {before[1]:.3f} Nm before")
+    assert abs(seen[0][1]) > abs(before[1]) + 3.0
 
 
 def test_di_and_do(client, sim):
@@ -372,8 +388,13 @@ def test_fuzzed_datagrams_never_disturb_the_stream(client, sim, payload):
 def test_after_fuzzing_datagrams_the_stream_runs(client, sim):
     for payload in (b"", b"\xff" * 290, b"\0" * 289):
         client.udp.sendto(payload, (sim.address, sim.port))
-    time.sleep(0.05)
-    c = status(sim)["counters"]
+    c = {}
+
+    def counted():  # each of the 3 datagrams is either malformed or a command while idle
+        c.update(status(sim)["counters"])
+        return c["malformed_udp"] + c["idle_commands"] >= 3
+
+    poll_until(counted, 2.0, "the 3 datagrams to be counted", detail=lambda: c)
     assert c["malformed_udp"] + c["idle_commands"] == c["commands_received"] == 3
     a = int(client.fresh_state()["message_id"])
     assert int(client.recv_state()["message_id"]) == a + 1

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import sim_fixture
+from helpers import poll_until, sim_fixture
 from sim_client import RawClient, drive, error_bits, realtime
 
 from rci_driver import protocol as wire
@@ -28,6 +28,14 @@ sim = sim_fixture(loss_threshold=500)
 def start(client, ctrl=0, motion=1):
     assert client.status(C.START_MOVE, controller_mode=ctrl, motion_mode=motion) == 0
     return client.wait_state(lambda s: s["robot_mode"] == wire.RobotMode.MOVE).copy()
+
+
+def sensed(sim, wrench, atol: float = 1e-3) -> None:
+    """Wait until the simulator's external wrench estimate (its lagged torque sensor, which the
+    collision check and hand guiding act on) has reached `wrench`."""
+    poll_until(lambda: np.allclose(sim.control.status()["external_wrench_estimate"], wrench,
+                                   atol=atol), 2.0, f"the wrench estimate to reach {wrench}",
+               detail=lambda: sim.control.status()["external_wrench_estimate"])
 
 
 # -- e-stop, collision ------------------------------------------------------------------------
@@ -70,7 +78,7 @@ def test_collision_by_external_force(client, sim):
     w[client.spec.wire_slots] = th
     assert client.status(C.SET_COLLISION_BEHAVIOR, thresholds=w) == 0
     sim.control.set_external_force([0, 0, -10, 0, 0, 0])  # below the thresholds
-    time.sleep(0.1)
+    sensed(sim, [0, 0, -10, 0, 0, 0])  # the collision check has seen the whole push
     assert not sim.control.status()["errors"]
     sim.control.set_external_force([0, 0, -150, 0, 0, 0])  # a hard knock
     s = client.wait_state(lambda s: s["errors"].any())
@@ -87,10 +95,22 @@ def test_external_wrench_estimate_in_base_and_force_frame(client, sim):
     frame[:3, :3] = R
     assert client.status(C.SET_FC_COOR, frame=frame.ravel(), type=0) == 0
     sim.control.set_external_force([5, 0, 0, 0, 0, 0.5])
-    time.sleep(0.1)
-    s = client.fresh_state()
-    np.testing.assert_allclose(s["tau_ext_in_base"], [5, 0, 0, 0, 0, 0.5], atol=1e-3)
-    np.testing.assert_allclose(s["tau_ext_in_stiff"], [0, -5, 0, 0, 0, 0.5], atol=1e-3)
+    in_base, in_stiff = [5, 0, 0, 0, 0, 0.5], [0, -5, 0, 0, 0, 0.5]
+    seen = []
+
+    def settled():  # the lagged sensor and the torque filter have caught up with the push
+        s = client.fresh_state().copy()
+        seen[:] = [s]
+        tau_m, tau_f = (client.packing.unpack(s[k]) for k in ("tau_m", "tau_m_filtered"))
+        return (np.allclose(s["tau_ext_in_base"], in_base, atol=1e-3)
+                and np.allclose(s["tau_ext_in_stiff"], in_stiff, atol=1e-3)
+                and np.abs(tau_m - tau_f).max() < 0.1)
+
+    poll_until(settled, 2.0, "the estimate of the push in the state",
+               detail=lambda: (seen[0]["tau_ext_in_base"], seen[0]["tau_ext_in_stiff"]))
+    s = seen[0]
+    np.testing.assert_allclose(s["tau_ext_in_base"], in_base, atol=1e-3)
+    np.testing.assert_allclose(s["tau_ext_in_stiff"], in_stiff, atol=1e-3)
     tau_m = client.packing.unpack(s["tau_m"])
     assert np.abs(tau_m - client.packing.unpack(s["tau_m_filtered"])).max() < 0.1
     sim.control.clear_external_force()
@@ -107,8 +127,10 @@ def test_hand_guiding_follows_the_push(client, sim, space, kind):
     assert client.status(C.START_MOVE, controller_mode=0, motion_mode=1) == 3
     assert client.status(C.START_DRAG, space=space, type=kind) == 1
     sim.control.set_external_force([0, 8, 0, 0, 0, 0.4])  # push along +y, twist about z
-    time.sleep(0.3)
+    time.sleep(0.3)  # the scenario: the push lasts 0.3 s
     sim.control.clear_external_force()
+    # the scenario: read 0.1 s after the release, so guiding's pull back on the locked directions
+    # has had that long (a poll until the orientation is back would pass for any drift)
     time.sleep(0.1)
     s = client.fresh_state()
     assert client.status(C.STOP_DRAG) == 0
@@ -153,7 +175,8 @@ def test_state_packet_loss(client, sim):
 def test_loss_burst_and_pause(client, sim):
     before = int(client.fresh_state()["message_id"])
     sim.control.loss_burst(50)
-    time.sleep(0.2)
+    poll_until(lambda: sim.control.status()["faults"]["state"]["burst_remaining"] == 0, 2.0,
+               "the 50 lost states to have gone by")
     client.udp.settimeout(0.5)
     first_after = int(client.recv_state()["message_id"])  # queued since `before`
     ids = [first_after] + [int(client.recv_state()["message_id"]) for _ in range(100)]
@@ -172,11 +195,16 @@ def test_loss_burst_and_pause(client, sim):
 
 def test_delay_duplicate_reorder(client, sim):
     sim.control.set_delay(20, direction="state")
-    time.sleep(0.1)
-    client.flush()
-    s = client.recv_state()
-    st = sim.control.status()
-    assert st["message_id"] - int(s["message_id"]) > 15  # what arrives now was sent ~20 ms ago
+    late = []
+
+    def delayed():  # what arrives now was sent ~20 ms ago
+        client.flush()
+        s = client.recv_state()
+        late[:] = [sim.control.status()["message_id"] - int(s["message_id"])]
+        return late[0] > 15
+
+    poll_until(delayed, 2.0, "states arriving 20 ms late", detail=lambda: f"{late} ms late")
+    assert late[0] > 15
     sim.control.clear_faults()
     sim.control.set_duplicate_rate(1.0, direction="state")
     ids = _count(client, 0.1)

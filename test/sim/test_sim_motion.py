@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import sim_fixture
+from helpers import poll_until, sim_fixture
 from sim_client import RawClient, drive, error_bits, realtime
 
 from rci_driver import protocol as wire
@@ -39,6 +39,32 @@ def start(client, ctrl: int, motion: int) -> np.ndarray:
 
 def bits_after(states) -> list[int]:
     return error_bits(states[-1])
+
+
+def status_once(sim, ready, what: str, timeout: float = 2.0) -> dict:
+    """The simulator's status once ready(status) holds: as long as the simulator takes to count
+    the datagrams sent, no longer; a time-out fails naming `what` and the last counters."""
+    last: list[dict] = [{}]
+
+    def check():
+        last[0] = sim.control.status()
+        return last[0] if ready(last[0]) else None
+
+    return poll_until(check, timeout, what, detail=lambda: last[0].get("counters"))
+
+
+def grew(before: dict, **by: int):
+    """ready(status): each named counter has grown by at least the given amount since `before`."""
+    return lambda st: all(st["counters"][k] - before[k] >= n for k, n in by.items())
+
+
+def grew_together(before: dict, n: int, *keys: str):
+    """ready(status): the named counters together have grown by at least n since `before` (each
+    of n datagrams has ended up in one of them)."""
+    return lambda st: sum(st["counters"][k] - before[k] for k in keys) >= n
+
+
+ZERO = dict.fromkeys(("stale_at_start", "future_commands", "resends_executed", "superseded"), 0)
 
 
 
@@ -69,7 +95,7 @@ def test_joint_position_is_followed_with_lag_then_converges(client, sim):
     assert states[-1]["control_command_success_rate"] > 0.5
     assert client.status(C.STOP_MOVE) == 0
     held = client.q(client.wait_state(lambda s: s["robot_mode"] == wire.RobotMode.IDLE))
-    time.sleep(0.2)
+    time.sleep(0.2)  # the scenario: a while after StopMove, with no commands
     assert np.abs(client.q(client.fresh_state()) - held).max() < 1e-3  # holds after StopMove
 
 
@@ -153,8 +179,7 @@ def _first_per_id_checks(client, sim):
     before = sim.control.status()["counters"]
     for mid in (newest - 50, newest - 5, newest - 3, newest + 100_000):
         client.send_command(client.joint_command(mid, far))  # would be a jump: must not run
-    time.sleep(0.05)
-    st = sim.control.status()
+    st = status_once(sim, grew(before, stale_commands=3, future_commands=1), "4 refused commands")
     c = st["counters"]
     assert c["stale_commands"] - before["stale_commands"] >= 3
     assert c["future_commands"] - before["future_commands"] == 1
@@ -167,16 +192,20 @@ def _first_per_id_checks(client, sim):
         cmd = client.joint_command(int(s["message_id"]), q0)
         client.send_command(cmd)
         client.send_command(cmd)
-        time.sleep(0.05)
-        c2 = sim.control.status()["counters"]
+        c2 = status_once(sim, grew_together(c, 2, "commands_executed", "duplicate_commands",
+                                            "stale_commands"),
+                         "both copies run, refused or stale")["counters"]
         if c2["commands_executed"] > c["commands_executed"]:
             break
     assert c2["commands_executed"] - c["commands_executed"] == 1
     assert c2["duplicate_commands"] - c["duplicate_commands"] == 1
+    # a copy once two newer states went out (no longer the newest or the one before) is stale
+    status_once(sim, lambda st: st["last_sent_id"] >= int(cmd["message_id"]) + 2,
+                "two newer states")
     client.send_command(cmd)
-    time.sleep(0.05)
-    c3 = sim.control.status()["counters"]
+    c3 = status_once(sim, grew(c2, stale_commands=1), "the late copy refused")["counters"]
     assert c3["stale_commands"] - c2["stale_commands"] == 1
+    assert c3["commands_executed"] == c2["commands_executed"]
 
 
 def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
@@ -192,27 +221,26 @@ def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
     newest = int(client.recv_state()["message_id"])
     for mid in (newest - 50, newest - 5, newest - 3, newest + 100_000):
         client.send_command(client.joint_command(mid, q0 + 0.3))  # would be a jump: must not run
-    time.sleep(0.05)
-    st = sim.control.status()
+    st = status_once(sim, grew(ZERO, stale_at_start=3, future_commands=1), "4 refused commands")
     c = st["counters"]
     assert c["stale_at_start"] == 3 and c["future_commands"] == 1
     assert c["commands_executed"] == 0 and not st["errors"]
     # one fresh answer runs (the start), then a resend of its id carrying the next sample runs too
     step = 1e-5
     for _ in range(10):  # the test process may be too slow for the first try on a busy machine
+        c = sim.control.status()["counters"]
         s = client.fresh_state()
         mid = int(s["message_id"])
         client.send_command(client.joint_command(mid, q0))
-        time.sleep(0.01)
-        if sim.control.status()["counters"]["commands_executed"] == 1:
+        st = status_once(sim, grew_together(c, 1, "commands_executed", "stale_at_start"),
+                         "the first answer run or refused as stale")
+        if st["counters"]["commands_executed"] == 1:
             break
     for k in range(1, 4):  # resends: same id, the next samples, about 1 ms apart
         client.send_command(client.joint_command(mid, joint1(q0, k * step)))
-        time.sleep(0.001)
-    deadline = time.monotonic() + 2.0
-    while sim.control.status()["counters"]["commands_executed"] < 2 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    st = sim.control.status()
+        time.sleep(0.001)  # the scenario: a client's pace, one sample a millisecond
+    st = status_once(sim, grew_together(ZERO, 3, "resends_executed", "superseded"),
+                     "the 3 resends run or superseded")
     c = st["counters"]
     assert not st["errors"], st["last_error"]
     assert c["resends_executed"] >= 1  # each cycle the newest arrival runs, whatever its id
@@ -225,8 +253,8 @@ def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
     mid = int(s["message_id"])
     client.send_command(client.joint_command(mid, joint1(q0, 4 * step)))
     client.send_command(client.joint_command(mid, joint1(q0, 5 * step)))
-    time.sleep(0.05)
-    st = sim.control.status()
+    st = status_once(sim, grew_together(before, 2, "commands_executed", "superseded"),
+                     "both answers run or superseded")
     c = st["counters"]
     assert not st["errors"], st["last_error"]
     assert c["commands_executed"] - before["commands_executed"] >= 1
@@ -235,8 +263,7 @@ def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
     assert st["q_target"][0] == pytest.approx(q0[0] + 5 * step, abs=1e-9)
     # an answer older than one that ran is a reordered datagram: never run
     client.send_command(client.joint_command(mid - 2, q0 + 0.3))
-    time.sleep(0.05)
-    c2 = sim.control.status()["counters"]
+    c2 = status_once(sim, grew(c, stale_commands=1), "the reordered answer refused")["counters"]
     assert c2["stale_commands"] == c["stale_commands"] + 1
     assert c2["commands_executed"] == c["commands_executed"]
 
@@ -244,8 +271,8 @@ def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
 def test_commands_outside_a_motion_are_not_executed(client, sim):
     s = client.fresh_state()
     client.send_command(client.joint_command(int(s["message_id"]), client.q(s) + 0.1))
-    time.sleep(0.05)
-    c = sim.control.status()["counters"]
+    c = status_once(sim, lambda st: st["counters"]["commands_received"] >= 1,
+                    "the command counted")["counters"]
     assert c["idle_commands"] == 1 and c["commands_executed"] == 0
 
 
@@ -256,8 +283,8 @@ def test_malformed_datagrams_are_counted(client, sim):
     raw[192] = 7  # psi_valid must be 0/1
     for data in (b"", b"x" * 10, bytes(raw), wire.encode(good) + b"\0", b"\0" * 1247):
         client.udp.sendto(data, (sim.address, sim.port))
-    time.sleep(0.05)
-    c = sim.control.status()["counters"]
+    c = status_once(sim, lambda st: st["counters"]["malformed_udp"] >= 5,
+                    "5 malformed datagrams counted")["counters"]
     assert c["malformed_udp"] == 5
     a = int(client.fresh_state()["message_id"])
     assert int(client.recv_state()["message_id"]) == a + 1
@@ -485,7 +512,7 @@ def test_vendor_start_burst_of_queued_answers_is_ignored_then_the_motion_runs(cl
     per answer, then fresh states: the burst is stale, the motion starts where the clock is."""
     client.udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 106496)  # the default 208 KiB
     assert client.status(C.START_MOVE, controller_mode=0, motion_mode=1) == 0
-    time.sleep(1.0)
+    time.sleep(1.0)  # the scenario: the vendor client sleeps 1 s after StartMove
     q0 = None
     cmd = wire.new_command()
     n_answers = 0
