@@ -126,12 +126,16 @@ def test_hand_guiding_follows_the_push(client, sim, space, kind):
     s = client.wait_state(lambda s: s["robot_mode"] == wire.RobotMode.GUIDING)
     assert client.status(C.START_MOVE, controller_mode=0, motion_mode=1) == 3
     assert client.status(C.START_DRAG, space=space, type=kind) == 1
+    # The push lasts 300 cycles of the simulator and the state is read 100 cycles after the
+    # release (guiding pulls the locked directions back meanwhile): cycles, not wall time, so a
+    # host that stalls the simulator shortens neither.
+    start = sim.control.status()["cycle"]
     sim.control.set_external_force([0, 8, 0, 0, 0, 0.4])  # push along +y, twist about z
-    time.sleep(0.3)  # the scenario: the push lasts 0.3 s
+    poll_until(lambda: sim.control.status()["cycle"] >= start + 300, 5.0, "300 cycles of push")
     sim.control.clear_external_force()
-    # the scenario: read 0.1 s after the release, so guiding's pull back on the locked directions
-    # has had that long (a poll until the orientation is back would pass for any drift)
-    time.sleep(0.1)
+    released = sim.control.status()["cycle"]
+    poll_until(lambda: sim.control.status()["cycle"] >= released + 100, 5.0,
+               "100 cycles after the release")
     s = client.fresh_state()
     assert client.status(C.STOP_DRAG) == 0
     T0, T1 = s0["toolTobase_pos_m"].reshape(4, 4), s["toolTobase_pos_m"].reshape(4, 4)
