@@ -156,10 +156,12 @@ def test_hand_guiding_follows_the_push(client, sim, space, kind):
 # -- network faults ----------------------------------------------------------------------------
 
 
-def _count(client, seconds: float) -> list[int]:
+def _over_span(client, span: int) -> list[int]:
+    """The ids received while the stream covers `span` cycles: counted by id, not by wall
+    time, so a host that stalls the simulator changes nothing."""
     client.flush()
-    ids, t0 = [], time.monotonic()
-    while time.monotonic() - t0 < seconds:
+    ids: list[int] = []
+    while not ids or max(ids) - min(ids) < span:
         try:
             ids.append(int(client.recv_state(0.2)["message_id"]))
         except TimeoutError:
@@ -169,8 +171,8 @@ def _count(client, seconds: float) -> list[int]:
 
 def test_state_packet_loss(client, sim):
     sim.control.set_packet_loss(0.3, seed=1, direction="state")
-    ids = _count(client, 0.5)
-    assert 250 < len(ids) < 450
+    ids = _over_span(client, 500)
+    assert 0.5 < len(ids) / (max(ids) - min(ids) + 1) < 0.9  # 30 % of the states lost
     assert np.all(np.diff(ids) >= 1) and (np.diff(ids) > 1).any()
     sim.control.clear_faults()
     assert sim.control.status()["faults"]["state"]["dropped"] > 100
@@ -211,11 +213,11 @@ def test_delay_duplicate_reorder(client, sim):
     assert late[0] > 15
     sim.control.clear_faults()
     sim.control.set_duplicate_rate(1.0, direction="state")
-    ids = _count(client, 0.1)
-    assert len(ids) > 150 and len(set(ids)) < len(ids)
+    ids = _over_span(client, 100)
+    assert len(ids) > 150 and len(set(ids)) < len(ids)  # every state twice
     sim.control.clear_faults()
     sim.control.set_reorder_rate(0.5, direction="state")
-    ids = _count(client, 0.2)
+    ids = _over_span(client, 200)
     assert (np.diff(ids) < 0).any()
     sim.control.clear_faults()
 
