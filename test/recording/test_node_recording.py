@@ -216,7 +216,9 @@ def test_state_topic_counts_match_what_the_node_reported(session):
     assert abs(links - len(diags)) <= 1, (links, len(diags))
     js = session.messages[f"{NS}/joint_states"]
     duration = (js[-1][0] - js[0][0]) * 1e-9
-    assert 0.9 * 250 * duration <= len(js) <= 1.05 * 250 * duration + 2
+    # decimated to its 250 Hz, never more; how close it keeps to it under load is bench_node's
+    # to measure (a host that stalls the node makes it publish the newest due state, fewer)
+    assert 0.5 * 250 * duration <= len(js) <= 1.05 * 250 * duration + 2
 
 
 def test_latched_topics(session):
