@@ -176,6 +176,11 @@ class NodeUnderTest:
                 raise RuntimeError(f"the node exited with {self.proc.returncode}:\n{self.output()}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the node did not come up in {timeout} s:\n{self.output()}")
+        # Discovered is not ready: the services exist before the node has finished starting
+        # (its first status poll, the at_connect settings). A call is answered only once it
+        # spins, so after one the node sends the controller nothing a test did not ask for.
+        wait_future(cli.call_async(ListControllers.Request()),
+                    max(1.0, deadline - time.monotonic()), "the node's first list_controllers")
 
     def output(self) -> str:
         if self._log is None:
