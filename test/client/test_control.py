@@ -95,7 +95,10 @@ def test_move_j_all_models(model):
 
 
 def test_big_step_is_shaped(sim, robot):
-    """A callback that jumps 1 rad at once is shaped into a smooth motion: no error bit."""
+    """A callback that jumps 1 rad at once is shaped into a smooth motion: no error bit. The
+    shaping is the subject, so the stream runs without stalls here: a stall in a motion this
+    fast is the open gap of docs/sim.md ("Limits of the simulation")."""
+    sim.control.clear_faults()
     q0 = robot.read_state().q.copy()
     goal = q0.copy()
     goal[0] += 1.0
