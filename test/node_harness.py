@@ -179,8 +179,15 @@ class NodeUnderTest:
         # Discovered is not ready: the services exist before the node has finished starting
         # (its first status poll, the at_connect settings). A call is answered only once it
         # spins, so after one the node sends the controller nothing a test did not ask for.
-        wait_future(cli.call_async(ListControllers.Request()),
-                    max(1.0, deadline - time.monotonic()), "the node's first list_controllers")
+        # rclpy's own get_parameters: ours would be recorded among the session's service calls.
+        from rcl_interfaces.srv import GetParameters
+
+        params = self.service_client(GetParameters, "get_parameters")
+        left = max(1.0, deadline - time.monotonic())
+        if not params.wait_for_service(left):
+            raise RuntimeError(f"the node's get_parameters did not come up:\n{self.output()}")
+        wait_future(params.call_async(GetParameters.Request(names=["robot_model"])),
+                    max(1.0, deadline - time.monotonic()), "the node's first answer")
 
     def output(self) -> str:
         if self._log is None:
