@@ -118,13 +118,11 @@ def controller_running(node, ns: str, procs) -> None:
     box, sub = latest(node, ControllerState, f"{ns}/controller_state")
     wait_until(lambda: any(m.name == "joint_trajectory" and m.status == "running" for m in box),
                30.0, f"{ns}: joint_trajectory running", procs)
-    node.destroy_subscription(sub)
 
 
 def joint_positions(node, topic: str, procs) -> tuple[list[str], np.ndarray]:
     box, sub = latest(node, JointState, topic)
     m = wait_until(lambda: box[-1] if box else None, 20.0, topic, procs)
-    node.destroy_subscription(sub)
     return list(m.name), np.array(m.position)
 
 
@@ -253,8 +251,6 @@ def test_two_arms_at_once(client):
             missed = after["missed_cycles"] - b["missed_cycles"]
             assert sent > 1500 and not s["errors"]
             assert 1.0 - missed / sent >= MIN_SUCCESS, (ns, missed, sent)
-        client.destroy_subscription(sub)
-        client.destroy_subscription(sub_s)
     finally:
         codes = {ns: b.stop() for ns, b in arms.items()}
         left_sim.stop()

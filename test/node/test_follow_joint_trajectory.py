@@ -201,7 +201,6 @@ def test_ten_point_trajectory_is_followed_within_2_mrad(rig):
             np.einsum("ij,ij->i", d, d), 1e-30), 0.0, 1.0)
         nearest = a + u[:, None] * d
         assert np.abs(nearest - q[k]).max(axis=1).min() < 2e-3, k
-    rig.client.destroy_subscription(states.sub)
     cs = rig.sim.control.status()
     assert cs["moving"] and not cs["errors"]  # it holds the last point
 
@@ -355,7 +354,6 @@ def test_a_new_goal_replaces_the_running_one_smoothly(rig):
     # no jump at the switch: the measured joint 1 velocity (joint_states, 500 Hz) changes by
     # less between two messages than the acceleration limit allows in 10 ms
     msgs = list(states.messages)
-    rig.client.destroy_subscription(states.sub)
     v = np.array([m.velocity[0] for m in msgs])
     assert v.max() > 0.1 and v.min() < -0.02  # it went out and came back
     assert np.abs(np.diff(v)).max() < spec.ddq_max[0] * 0.01, np.abs(np.diff(v)).max()

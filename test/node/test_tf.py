@@ -146,8 +146,6 @@ def test_tf_composes_to_the_measured_tcp_pose(rig):
             assert measured.header.frame_id in (frames[0], "base_link")
             last = stamp_of(js.wait(lambda m, at=at: stamp_of(m) > at, timeout=10.0))
             tf.wait(lambda m, last=last: stamp_of(m.transforms[0]) == last, timeout=10.0)
-            for rec in (tf, tcp, js):
-                rig.client.destroy_subscription(rec.sub)
     finally:
         r = rig.call(S.SetTcp, "set_tcp", flange_to_tcp=pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
         assert r.success, r.message
