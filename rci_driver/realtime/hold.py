@@ -19,6 +19,17 @@ from rci_driver import protocol as wire
 POLL = 0.005  # s: how long one wait for a state may take (the stop is seen within it)
 
 
+def answer_held(link, state: np.ndarray, command: np.ndarray) -> bool:
+    """Answer `state` with the held `command` while the motion is still open on the controller
+    (robot_mode MOVE, no error bits); False, sending nothing, once StopMove or a reflex ended it.
+    The rule both holds follow: this one (the Python API) and the real-time child's."""
+    if state["robot_mode"] != wire.RobotMode.MOVE or state["errors"].any():
+        return False
+    command["message_id"] = state["message_id"]
+    link.send_command(command)
+    return True
+
+
 class HoldUntilStopped:
     """`with HoldUntilStopped(robot.udp, loop.command_record): robot.stop_move()`."""
 
@@ -28,7 +39,6 @@ class HoldUntilStopped:
         self._state = wire.new_state()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rci-hold", daemon=True)
-        self.answered = 0
 
     def __enter__(self) -> HoldUntilStopped:
         self._thread.start()
@@ -42,9 +52,7 @@ class HoldUntilStopped:
         link, state, cmd = self._link, self._state, self._command
         try:
             while not self._stop.is_set():
-                if link.recv_state(state, POLL):
-                    cmd["message_id"] = state["message_id"]
-                    link.send_command(cmd)
-                    self.answered += 1
+                if link.recv_state(state, POLL) and not answer_held(link, state, cmd):
+                    return
         except Exception:  # noqa: BLE001 - a closed link ends the hold; StopMove says the rest
             return

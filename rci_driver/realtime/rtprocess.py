@@ -26,6 +26,7 @@ from rci_driver import protocol as wire
 from rci_driver.client.link import UdpLink
 from rci_driver.errors import ControlError, NotConnected
 from rci_driver.numeric import latency_percentiles
+from rci_driver.realtime.hold import answer_held
 from rci_driver.realtime.loop import Controller, LoopConfig, MotionEnded, RealtimeLoop
 from rci_driver.realtime.messages import (
     Event,
@@ -249,11 +250,9 @@ class _Child:
             if not self.udp.recv_state(state, 0.01):
                 continue
             t0 = time.perf_counter_ns()
-            if state["robot_mode"] != wire.RobotMode.MOVE or state["errors"].any():
+            if not answer_held(self.udp, state, cmd):
                 self._publish(state, None, -1)
                 return
-            cmd["message_id"] = state["message_id"]
-            self.udp.send_command(cmd)
             self._publish(state, cmd, time.perf_counter_ns() - t0)
 
     def main(self) -> None:
