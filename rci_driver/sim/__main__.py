@@ -76,6 +76,10 @@ def parser() -> argparse.ArgumentParser:
                    help="which command runs each cycle: the newest arrival whatever its id "
                         "(arrival: a repeated message_id is the client's next sample) or the "
                         "first per id (first-per-id, the earlier rule) (default %(default)s)")
+    p.add_argument("--coast-cycles", type=int, default=d["coast_cycles"].default,
+                   help="cycles without a command in which the joint target goes on at the last "
+                        "command's velocity and acceleration before it stops; 0 = hold at once "
+                        "(default %(default)s)")
     p.add_argument("--arm-timeout", type=float, default=d["arm_timeout"].default,
                    help="s after StartMove until loss counting starts without a command "
                         "(default %(default)s)")
@@ -100,7 +104,7 @@ def options_from_args(argv: list[str] | None = None) -> SimOptions:
         control_port=a.control_port, any_source=a.any_source, loss_threshold=a.loss_threshold,
         rt_priority=a.rt_priority, initial_q=a.initial_q, motors_on=a.motors_on, seed=a.seed,
         start_tolerance=a.start_tolerance, strict_start=a.strict_start,
-        command_policy=a.command_policy,
+        command_policy=a.command_policy, coast_cycles=a.coast_cycles,
         arm_timeout=a.arm_timeout, reboot_seconds=a.reboot_seconds,
         reboot_resets_id=a.reboot_resets_id, spin_us=a.spin_us,
         allow_non_loopback=a.allow_non_loopback, parent_pid=a.parent_pid)

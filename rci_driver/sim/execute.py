@@ -65,6 +65,8 @@ class CommandExecutor:
         self.acc_c = np.zeros(6)
         self.psi_cmd: float | None = None
         self.tau_c = np.zeros(n)
+        self._q_target = q0.copy()  # the joint target the last command gave (before coasting)
+        self._coasted = 0  # cycles coasted since the last command
         self.reset_filters()
 
     # -- the controller's input filters (SetFilters) ---------------------------------------------
@@ -106,6 +108,8 @@ class CommandExecutor:
         self.q_c[:] = ph.q
         self.dq_c[:] = 0.0
         self.ddq_c[:] = 0.0
+        self._q_target[:] = ph.q
+        self._coasted = 0
         self.T_c[:] = ph.T
         self.vel_c[:] = 0.0
         self.acc_c[:] = 0.0
@@ -161,8 +165,29 @@ class CommandExecutor:
     def _set_joint_target(self, q_target: np.ndarray) -> None:
         ph, d = self.physics, self.checks.joint
         if d.count >= 2:
-            ph.dq_t[:] = (q_target - ph.q_t) / d.dt
+            ph.dq_t[:] = (q_target - self._q_target) / d.dt
+        self._q_target[:] = q_target
         ph.q_t[:] = q_target
+        self._coasted = 0
+
+    def coast(self, ctrl: ControllerMode) -> None:
+        """A cycle without a command in a joint-target mode (joint position or impedance,
+        Cartesian position): the target goes on at the last command's velocity for up to
+        `coast_cycles` cycles, then stops where it is. A client that was late then answers a
+        few samples on without the servo seeing a step (holding the target would give one, and
+        a velocity overshoot at speed); one that stopped sending stops the arm. (Franka's FCI
+        extrapolates a lost packet with constant acceleration; over tens of cycles an
+        acceleration estimated from unevenly timed commands runs away, the velocity does not,
+        and its error over an 8-cycle gap is a*t^2/2 = 0.3 mrad at 10 rad/s^2.)"""
+        if ctrl == C.CARTESIAN_IMPEDANCE or ctrl == C.TORQUE:
+            return
+        ph = self.physics
+        self._coasted += 1
+        if self._coasted > self.options.coast_cycles:
+            ph.dq_t[:] = 0.0
+            return
+        ph.q_t += self.h * ph.dq_t
+        np.clip(ph.q_t, self.checks.q_lo, self.checks.q_hi, out=ph.q_t)
 
     def _cartesian_command(self, ctrl: ControllerMode, rec, cid: int, stamp: int,
                            first: bool) -> Violation | None:

@@ -28,8 +28,11 @@ class CommandInbox:
         self.last_executed_id = -1
         self.open = False  # a motion runs: commands are candidates
         self.executed = 0  # commands run in this motion
-        self._exec_cycle = 0  # the cycle the last command ran in
-        self._stamp = 0  # the time of the command being run, in cycles (see take)
+        self._stamp = 0  # the time of the command being run, in the client's samples (see take)
+        # arrival: the client's samples that came for this cycle (candidates, superseded ones
+        # included) and for the next (the carry), not yet run
+        self._samples = 0
+        self._carry_samples = 0
         # this cycle's candidate (decode into _incoming, swap when better)
         self._incoming = wire.new_command()
         self.candidate = wire.new_command()
@@ -57,6 +60,7 @@ class CommandInbox:
         """The motion ended: no command is a candidate any more."""
         self.open = False
         self.has_candidate = self._has_carry = False
+        self._samples = self._carry_samples = 0
 
     def offer(self, data, late: bool = False) -> None:
         """A datagram arrived: keep it if it is the best command for its cycle. `late`: it
@@ -98,10 +102,17 @@ class CommandInbox:
             if cid < newest:
                 c["stale_at_start"] += 1
                 return
-        elif cid < self.last_executed_id or (cid != self.last_executed_id and cid < newest - 1):
-            # older than one already run (reordered on the way), or an answer that came too
-            # late (to a state before the last two); a resend repeats the id that ran last
+        elif cid < self.last_executed_id:
+            c["stale_commands"] += 1  # older than one already run (reordered on the way)
+            return
+        elif cid != self.last_executed_id and cid < newest - 1:
+            # an answer that came too late (to a state before the last two; a resend repeats
+            # the id that ran last): it does not run, but it was one of the client's samples
             c["stale_commands"] += 1
+            if late:
+                self._carry_samples += 1
+            else:
+                self._samples += 1
             return
         elif cid == self.last_executed_id and self._incoming.tobytes() == self._last_bytes:
             c["duplicate_commands"] += 1  # a copy made on the way (a resend has a new sample)
@@ -115,6 +126,7 @@ class CommandInbox:
             self._incoming, self._carry = self._carry, self._incoming
             self._carry_id = cid
             self._has_carry = True
+            self._carry_samples += 1
             return
         if self.has_candidate:
             if cid < self.candidate_id:
@@ -127,6 +139,7 @@ class CommandInbox:
         self._incoming, self.candidate = self.candidate, self._incoming
         self.candidate_id = cid
         self.has_candidate = True
+        self._samples += 1
 
     def _offer_first_per_id(self, cid: int) -> None:
         c = self.counters
@@ -149,28 +162,30 @@ class CommandInbox:
         self.candidate_id = cid
         self.has_candidate = True
 
-    def take(self, cycle: int) -> int:
-        """The candidate runs in `cycle`: book it, and return its time in cycles.
+    def take(self) -> int:
+        """The candidate runs in this cycle: book it, and return its time in cycles.
 
-        Arrival: a resend (the id again) takes the cycles that elapsed since the last command
-        ran; an answer to a newer state the states that went out since, which is the client's
-        time when the network or either side jitters, and the same as the cycles when nothing
-        does. First-per-id: the id of the state it answers."""
+        Arrival: the client's time, counted in its samples (one per command it sends, 1 ms
+        apart in its clock): the commands that arrived for this cycle, superseded ones
+        included, or the states that went out since the last command ran (its id minus that
+        one's) when that is more (commands lost on the way). For a client in step with a
+        controller that is never late both are the cycles elapsed; unlike the cycles they stay
+        true when this simulator wakes late (a state sent late sets off the client's 1 ms
+        resend just before its answer: two samples in one cycle) or stalls (several samples in
+        one cycle). First-per-id: the id of the state it answers."""
         cid = self.candidate_id
         if self.arrival:
             if self.executed == 0:
                 self._stamp = 0
-            elif cid == self.last_executed_id:
-                self.counters["resends_executed"] += 1
-                self._stamp += cycle - self._exec_cycle
             else:
-                self._stamp += cid - self.last_executed_id
-            self._exec_cycle = cycle
+                if cid == self.last_executed_id:
+                    self.counters["resends_executed"] += 1
+                self._stamp += max(self._samples, cid - self.last_executed_id)
+            self._samples = 0
+            self._last_bytes = self.candidate.tobytes()  # to tell a copy on the way from a resend
         else:
             self._stamp = cid
         self.last_executed_id = cid
-        if self.arrival:
-            self._last_bytes = self.candidate.tobytes()  # to tell a copy on the way from a resend
         self.counters["commands_executed"] += 1
         self.executed += 1
         return self._stamp
@@ -184,4 +199,9 @@ class CommandInbox:
             self._has_carry = False
         else:
             self.has_candidate = self._has_carry = False
+        if not self.has_candidate:
+            self._samples = 0
+        else:
+            self._samples = self._carry_samples
+        self._carry_samples = 0
 

@@ -56,6 +56,9 @@ class SimOptions:
     strict_start: bool = False  # derivative checks assume the motion starts from rest
     limit_margin: float = 1e-9  # relative slack on every limit (float noise only)
     success_window: int = 1000  # cycles in control_command_success_rate
+    # cycles without a command in which the joint target goes on at the last command's velocity
+    # and acceleration (sim/execute.py, coast), then stops; 0: it holds at once
+    coast_cycles: int = 20
     # -- physics ----------------------------------------------------------------------------------
     servo_hz: float = 35.0  # joint position servo natural frequency (critically damped)
     velocity_feedforward: float = 0.0  # 0: a plain 2nd-order lag (2 / w = 9 ms at 35 Hz); 1: none
@@ -86,6 +89,8 @@ class SimOptions:
         if self.command_policy not in COMMAND_POLICIES:
             raise ValueError(f"command_policy {self.command_policy!r} is not one of "
                              f"{', '.join(COMMAND_POLICIES)}")
+        if self.coast_cycles < 0:
+            raise ValueError(f"coast_cycles = {self.coast_cycles} must be at least 0")
         if self.loss_threshold < 1:
             raise ValueError(f"loss_threshold = {self.loss_threshold} must be at least 1")
         if not 0 <= self.rt_priority <= 99:

@@ -140,11 +140,13 @@ class SimRobot:
             answered = inbox.has_candidate
             if answered:
                 first = inbox.executed == 0
-                stamp = inbox.take(self.cycle)
+                stamp = inbox.take()
                 v = self.executor.run(self.ctrl, inbox.candidate, inbox.candidate_id, stamp,
                                       first)
                 if v is not None:
                     self.reflex(v)
+            if self.moving and not answered:
+                self.executor.coast(self.ctrl)
             if self.moving:
                 v = self.loss.account(answered, self.cycle)
                 if v is not None:

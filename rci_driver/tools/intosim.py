@@ -2,10 +2,11 @@
 commands and compare what it measures with what was recorded, cycle by cycle.
 
 Each run of commanded cycles in joint position mode (a motion) is replayed on its own: the sim's
-joints are set to the recorded start, StartMove(joint position), then control() returns the
-recorded q_c of each cycle (matched by message_id offset from the motion's first state). The
-shaper's low-pass is off so the recorded (already shaped) stream goes out unchanged. Motions in
-other modes are skipped and listed.
+joints are set to the recorded start, StartMove(joint position), then each state is answered
+with the command recorded for it (matched by message_id offset from the motion's first state),
+and a state the recorded loop passed over (late, stalled, behind) with nothing, as it was: the
+simulator runs the same command in each cycle as when recording. Motions in other modes are
+skipped and listed.
 
 DEFAULT_TOLERANCE: a recorded and a replayed run of the same commands differ only where a
 command arrived a cycle late in one of them (the sim then holds the previous one for that
@@ -20,7 +21,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rci_driver import protocol as wire
-from rci_driver.motion import cycles_of
 from rci_driver.recording import bagread
 
 DEFAULT_TOLERANCE = 2e-3  # rad, largest |q_replayed - q_recorded| over every joint and cycle
@@ -88,40 +88,49 @@ def segments(cycles: dict) -> list[Segment]:
     return out
 
 
-class _Replayer:
-    """The control() callback: the recorded q_c by message_id offset; keeps what it measured."""
-
-    def __init__(self, offsets: np.ndarray, q_c: np.ndarray, cycle_time: float) -> None:
-        self.offsets = offsets
-        self.cycle_time = cycle_time
-        self.q_c = q_c
-        self.at = -1  # this run's offset of the current state
-        self.measured: list[tuple[int, np.ndarray]] = []
-
-    def __call__(self, state, dt):
-        from rci_driver.realtime.loop import MotionFinished
-
-        steps = cycles_of(dt, self.cycle_time)
-        self.at = 0 if self.at < 0 else self.at + steps
-        self.measured.append((self.at, state.q.copy()))
-        if self.at >= self.offsets[-1]:
-            return MotionFinished(self.q_c[-1].copy())
-        k = max(int(np.searchsorted(self.offsets, self.at, side="right")) - 1, 0)
-        a, b = self.offsets[k], self.offsets[k + 1]
-        if self.at == a:
-            return self.q_c[k].copy()
-        # a state the recorded loop passed over: between its neighbours, as a generator that
-        # keeps to time sent it (holding the last one instead would be a velocity step)
-        w = (self.at - a) / (b - a)
-        return (1.0 - w) * self.q_c[k] + w * self.q_c[k + 1]
+def _replay_motion(robot, offsets: np.ndarray, q_c: np.ndarray,
+                   timeout: float = 0.1) -> tuple[list[tuple[int, np.ndarray]], list[str]]:
+    """Re-send the recorded commands as they went out: the one recorded for each state (by
+    message_id offset from the motion's first), and nothing for a state the recorded loop did
+    not answer. The simulator then runs the same command in each cycle as when recording,
+    missed cycles included, and measures the same motion however late or stalled the
+    recorded states were. Returns (offset, measured q) per state received, and the error bits
+    the replay raised. The commands are sent as recorded, not shaped again: they were shaped
+    when they went out, and a re-shaping loop would fill the cycles the recording left empty."""
+    udp = robot.udp
+    packing = wire.JointPacking(robot.spec.wire_slots)
+    state, cmd = wire.new_state(), wire.new_command()
+    answered = dict(zip(offsets.tolist(), range(len(offsets))))
+    measured: list[tuple[int, np.ndarray]] = []
+    errors: list[str] = []
+    udp.drain()  # states from before StartMove answer nothing
+    base = None
+    last = int(offsets[-1])
+    while True:
+        if not udp.recv_state(state, timeout):
+            errors.append(f"no state for {timeout * 1e3:.0f} ms")
+            break
+        mid = int(state["message_id"])
+        if base is None:
+            base = mid
+        at = mid - base
+        measured.append((at, packing.unpack(state["q"]).copy()))
+        if state["errors"].any():
+            errors.append(", ".join(wire.error_names(state["errors"])))
+            break
+        k = answered.get(at)
+        if k is not None:
+            cmd["message_id"] = mid
+            packing.pack(cmd["q_c"], q_c[k])
+            udp.send_command(cmd)
+        if at >= last:
+            break
+    return measured, errors
 
 
 def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSimResult:
     from rci_driver.client.robot import Robot
-    from rci_driver.controllers import run as control
-    from rci_driver.errors import RciError
-    from rci_driver.realtime.loop import LoopConfig, OutputKind
-    from rci_driver.shaping import ShapingConfig
+    from rci_driver.scheduling import make_normal, make_realtime
     from rci_driver.sim import SimProcess
 
     cycles = bagread.loop_cycles(bag)
@@ -145,10 +154,12 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
         else:
             todo.append(seg)
     diffs = []
-    config = LoopConfig(shaping=ShapingConfig(cutoff_hz=1000.0))
-    with SimProcess(model, extra_args=("--motors-on",)) as sim:
+    # bit 19 only past MAX_GAP missed cycles: the passed-over states of a motion are replayed as
+    # missed cycles, and a host that stalls the replay must not end it
+    with SimProcess(model, extra_args=("--motors-on",), loss_threshold=MAX_GAP) as sim:
         robot = Robot(sim.address, sim.port, local_address=sim.client_address,
                       local_port=sim.client_port, model=model)
+        rt = make_realtime(priority) if priority > 0 else None
         try:
             for seg in todo:
                 sl = np.flatnonzero(sent[seg.start:seg.stop]) + seg.start  # what was sent
@@ -157,21 +168,22 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
                 q_rec, q_c = cycles["q"][sl], cycles["q_c"][sl]
                 sim.control.set_joint_positions(q_rec[0])
                 _settle(robot, q_rec[0])
-                replayer = _Replayer(offsets, q_c, robot.spec.cycle_time)
                 robot.start_move(wire.ControllerMode.JOINT_POSITION,
                                  wire.StartMotionMode.JOINT_POSITION)
-                try:
-                    control.control(robot, replayer, kind=OutputKind.JOINT, config=config,
-                                    priority=priority)
-                except RciError as e:
-                    result.errors.append(str(e))
-                at = np.array([a for a, _q in replayer.measured])
-                q_sim = np.array([q for _a, q in replayer.measured])
+                measured, errors = _replay_motion(robot, offsets, q_c)
+                robot.stop_move()
+                if errors:
+                    result.errors.extend(errors)
+                    robot.automatic_error_recovery()
+                at = np.array([a for a, _q in measured])
+                q_sim = np.array([q for _a, q in measured])
                 k = np.searchsorted(offsets, at)
                 hit = (k < len(offsets)) & (offsets[np.minimum(k, len(offsets) - 1)] == at)
                 diffs.append(q_sim[hit] - q_rec[k[hit]])
                 result.motions += 1
         finally:
+            if rt is not None and rt.fifo:
+                make_normal()
             robot.close()
     if diffs:
         d = np.concatenate(diffs)

@@ -57,10 +57,9 @@ def errors(sim: SimProcess) -> list[str]:
 
 # The real controller's rule for which command runs is not published (docs/sim.md, "Which
 # command runs"): the client must work under both the simulator's policies, with the state
-# stream stalling 2-5 ms every few hundred ms (states held and delivered together, ids
-# unchanged) so that the loop's state timeouts happen in every test. Longer stalls in a fast
-# motion are an open gap (docs/sim.md, "Limits of the simulation").
-HICCUPS = dict(every_ms=300, min_ms=2, max_ms=5, mode="burst")
+# stream stalling 2-8 ms every few hundred ms (states held and delivered together, ids
+# unchanged) so that the loop's state timeouts happen in every test.
+HICCUPS = dict(every_ms=300, min_ms=2, max_ms=8, mode="burst")
 # Missed cycles in a row before bit 19: these tests are about motion, not loss (the two loss
 # tests burst relative to it), so a host that stalls a process for tens of ms must not end them.
 LOSS_THRESHOLD = 100
@@ -95,10 +94,10 @@ def test_move_j_all_models(model):
 
 
 def test_big_step_is_shaped(sim, robot):
-    """A callback that jumps 1 rad at once is shaped into a smooth motion: no error bit. The
-    shaping is the subject, so the stream runs without stalls here: a stall in a motion this
-    fast is the open gap of docs/sim.md ("Limits of the simulation")."""
-    sim.control.clear_faults()
+    """A callback that jumps 1 rad at once is shaped into a smooth motion near the velocity
+    limit: no error bit, through the state stalls too (the loop answers the newest state on
+    time, the controller's target coasted meanwhile: docs/sim.md, "Cycles without a
+    command")."""
     q0 = robot.read_state().q.copy()
     goal = q0.copy()
     goal[0] += 1.0

@@ -207,20 +207,14 @@ def record_control_run(folder, model: str, hiccups: dict | None = None):
 
 
 def test_into_sim_reproduces_a_recorded_motion(tmp_path):
+    """A clean session (whatever the host did to it: states it passed over replay as they
+    were) replays within the tolerance."""
     from rci_driver.recording import bagread
-    from rci_driver.tools.intosim import segments
 
     model = "xMatePro7"
-    for attempt in range(3):  # a recording the host stalled (states passed over) is re-made
-        path, goal = record_control_run(tmp_path / str(attempt), model)
-        cycles = bagread.loop_cycles(path)
-        sent = cycles["command_sent"].astype(bool)
-        gaps = sum(int((~sent[g.start:g.stop]).sum()) for g in segments(cycles))
-        if gaps == 0:
-            break
-    else:
-        pytest.skip(f"every recording had states passed over inside its motions ({gaps} in the "
-                    "last): the host stalled this machine; replaying such a run is not exact")
+    path, goal = record_control_run(tmp_path, model)
+    cycles = bagread.loop_cycles(path)
+    sent = cycles["command_sent"].astype(bool)
     assert sent.sum() > 500
     # the recording itself: commanded and measured agree at rest, the goal was reached
     reached = np.abs(cycles["q"] - goal).max(axis=1) < 2e-3
@@ -234,11 +228,12 @@ def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     assert moved > 1.0
 
 
-@pytest.mark.slow  # open (issue 11, item 5): the replay trips bit 19 and ends 38 mrad off
 def test_into_sim_replays_a_session_with_state_stalls_within_the_tolerance(tmp_path):
     """The state stream stalled 2-8 ms every ~300 ms while recording (states held and delivered
     together: the loop sent nothing meanwhile, then answered the newest): the replay, on a clean
-    simulator, follows the recorded commands cycle by cycle and measures the same motion."""
+    simulator, sends each recorded command for the state it answered and nothing for the states
+    passed over, so the simulator runs the same command in each cycle and measures the same
+    motion."""
     from rci_driver.recording import bagread
     from rci_driver.tools.intosim import segments
 

@@ -260,7 +260,8 @@ def test_arrival_newest_command_of_the_cycle_runs_whatever_its_id(client, sim):
     assert c["commands_executed"] - before["commands_executed"] >= 1
     assert c["superseded"] > before["superseded"] or (
         c["commands_executed"] - before["commands_executed"] == 2)
-    assert st["q_target"][0] == pytest.approx(q0[0] + 5 * step, abs=1e-9)
+    ran = client.packing.unpack(client.fresh_state()["q_c"])  # what the controller last ran
+    assert ran[0] == pytest.approx(q0[0] + 5 * step, abs=1e-9)
     # an answer older than one that ran is a reordered datagram: never run
     client.send_command(client.joint_command(mid - 2, q0 + 0.3))
     c2 = status_once(sim, grew(c, stale_commands=1), "the reordered answer refused")["counters"]
@@ -449,6 +450,70 @@ def test_bit0_and_bit3_measured_position_and_velocity(client, sim):
     assert client.status(C.SET_JOINT_LIMIT, upper=client.spec.q_max,
                          lower=client.spec.q_min) == 0
     _violation(client, sim, "torque", ramp(2.0), B.ACTUAL_JOINT_VELOCITY, (4, 0), cycles=3000)
+
+
+def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float]:
+    """Joint 1 at a steady 1.8 rad/s (limit 2.175), smooth in and out; `gap` states in the
+    middle go unanswered, and the next answer is the trajectory's sample for its id (a client
+    that was late answers where its trajectory is by then). Returns (steady measured velocity,
+    largest measured velocity, the error bits the run ended with)."""
+    v, ramp, run = 1.8, 0.3, 0.5  # rad/s, s to reach v (a = 9.4 of 15 rad/s^2), s at v
+
+    def x(t):  # position of a cosine-accelerated ramp to v, then v, then the mirror back to 0
+        if t < ramp:
+            return v * (t - ramp / math.pi * math.sin(math.pi * t / ramp)) / 2
+        x1 = v * ramp / 2
+        if t < ramp + run:
+            return x1 + v * (t - ramp)
+        u = min(t - ramp - run, ramp)
+        return x1 + v * run + v * (u + ramp / math.pi * math.sin(math.pi * u / ramp)) / 2
+
+    client = RawClient(sim)
+    try:
+        with realtime():
+            q0 = client.q(start(client, 0, 1))
+            cmd, states, id0 = wire.new_command(), [], None
+            skip_from = None
+            while True:
+                s = client.recv_state(0.5)
+                states.append(s.copy())
+                if s["errors"].any():
+                    break
+                mid = int(s["message_id"])
+                id0 = mid if id0 is None else id0
+                t = (mid - id0) * 1e-3
+                if t > 2 * ramp + run + 0.05:
+                    break
+                if skip_from is None and t >= ramp + run / 2:
+                    skip_from = mid
+                if skip_from is not None and skip_from <= mid < skip_from + gap:
+                    continue  # late: these states get no answer
+                cmd["message_id"] = mid
+                client.packing.pack(cmd["q_c"], joint1(q0, x(t)))
+                client.send_command(cmd)
+            assert client.status(C.STOP_MOVE) == 0
+    finally:
+        client.close()
+    dq = np.array([client.packing.unpack(st["dq_m"])[0] for st in states])
+    return (float(np.median(dq[np.abs(dq) > 0.9 * v])), float(np.abs(dq).max()),
+            wire.error_names(states[-1]["errors"]))
+
+
+def test_a_late_client_catching_up_does_not_overshoot():
+    """Cycles without a command: the joint target coasts on with the last command's velocity
+    and acceleration, so the answer after an 8-cycle gap, 9 samples on, is no step for the
+    servo. Negative control: a simulator that holds the target at once (--coast-cycles 0)
+    sees the same gap as a step: the arm overshoots to the velocity limit (bit 3 here)."""
+    results = {}
+    for coast in (20, 0):
+        with SimProcess(loss_threshold=500, extra_args=["--motors-on", "--coast-cycles",
+                                                        str(coast)]) as sim:
+            results[coast] = _ramp_with_a_gap(sim, gap=8)
+    steady, top, bits = results[20]
+    assert not bits, results
+    assert top < steady * 1.01, results  # through the gap at the commanded velocity
+    steady0, top0, bits0 = results[0]
+    assert bits0 or top0 > steady0 * 1.05, results  # holding instead: a step, an overshoot
 
 
 # -- loss --------------------------------------------------------------------------------------
