@@ -195,7 +195,7 @@ def main(argv=None) -> int:
         return 2
     try:
         if a.into_sim:
-            from rci_driver.recording import intosim
+            from rci_driver.tools import intosim
 
             tol = intosim.DEFAULT_TOLERANCE if a.tolerance is None else a.tolerance
             result = intosim.replay_into_sim(a.bag, model=a.model)

@@ -243,9 +243,12 @@ def test_into_sim_replays_a_session_with_state_stalls_within_the_tolerance(tmp_p
     sent = cycles["command_sent"].astype(bool)
     gaps = sum(int((~sent[g.start:g.stop]).sum()) for g in segments(cycles))
     assert gaps >= 5  # the stalls left states the loop passed over inside the motions
-    result = replay_into_sim(path)
-    assert result.motions == 2 and not result.skipped and not result.errors, result.text()
-    assert result.max_error <= DEFAULT_TOLERANCE, result.text()
+    # as a user runs it: the replay command, exit status 0 = within the tolerance
+    run = subprocess.run([sys.executable, "-m", "rci_driver.tools.replay", str(path),
+                          "--into-sim"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "2 motion(s)" in run.stdout and "within the tolerance" in run.stdout, run.stdout
+    assert "skipped" not in run.stdout and "error:" not in run.stdout, run.stdout
 
 
 def test_a_motion_with_unanswered_states_inside_is_one_segment():
