@@ -7,7 +7,7 @@ import argparse
 import sys
 
 from rci_driver.description.urdf import urdf
-from rci_driver.kinematics import xyz_quat_to_pose
+from rci_driver.geometry import xyz_quat_to_pose
 from rci_driver.spec import MODELS
 
 

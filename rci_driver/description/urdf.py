@@ -29,7 +29,8 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from rci_driver.kinematics import dh_placement, pose_problem
+from rci_driver.geometry import pose_problem
+from rci_driver.kinematics import dh_placement
 from rci_driver.spec import RobotSpec, config_dir, load_spec
 
 FLANGE, TCP, BASE = "flange", "tcp", "base_link"

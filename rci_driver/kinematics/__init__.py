@@ -2,10 +2,9 @@
 inertias of `RobotSpec`, forward kinematics, the Jacobian and the rigid-body dynamics
 (`model`), the elbow angle of the 7-joint arms (`elbow`) and the inverse kinematics (`ik`). It
 imports only the bottom modules (spec, geometry); the simulator and every layer above use it.
-The pose helpers are geometry's, re-exported here for the callers that import them from here.
+The pose helpers are geometry's (one home): import them from there.
 """
 
-from rci_driver.geometry import is_valid_pose, pose_problem, pose_to_xyz_quat, xyz_quat_to_pose
 from rci_driver.kinematics.ik import IKError
 from rci_driver.kinematics.model import RobotModel, dh_placement
 
@@ -13,8 +12,4 @@ __all__ = [
     "IKError",
     "RobotModel",
     "dh_placement",
-    "is_valid_pose",
-    "pose_problem",
-    "pose_to_xyz_quat",
-    "xyz_quat_to_pose",
 ]

@@ -146,7 +146,7 @@ class Driver:
         if c[a + "cartesian_impedance.apply"]:
             r.set_cartesian_impedance(c[a + "cartesian_impedance.stiffness"])
         if c[a + "tcp.apply"]:
-            from rci_driver.kinematics import xyz_quat_to_pose
+            from rci_driver.geometry import xyz_quat_to_pose
 
             T = xyz_quat_to_pose(c[a + "tcp.position"], c[a + "tcp.orientation"])
             r.set_coor(T)

@@ -25,7 +25,8 @@ from tf2_msgs.msg import TFMessage  # noqa: E402
 from urdf_parser_py.urdf import URDF  # noqa: E402
 
 from rci_driver.description import frame_names, joint_names, urdf  # noqa: E402
-from rci_driver.kinematics import RobotModel, dh_placement, xyz_quat_to_pose  # noqa: E402
+from rci_driver.geometry import xyz_quat_to_pose  # noqa: E402
+from rci_driver.kinematics import RobotModel, dh_placement  # noqa: E402
 from rci_driver.spec import load_spec  # noqa: E402
 from rci_msgs import srv as S  # noqa: E402
 
