@@ -25,6 +25,7 @@ from std_msgs.msg import String
 
 from rci_driver import protocol as wire
 from rci_driver.node import convert
+from rci_driver.node.cdr_writers import JointStateWriter, RobotStateWriter
 from rci_driver.node.status import LinkMonitor, StatusReader
 from rci_msgs.msg import LinkStatistics
 from rci_msgs.msg import RobotState as RobotStateMsg
@@ -65,12 +66,12 @@ class StatePublisher:
             "robot_mode": create(String, "robot_mode", qos_latched),
             "link_statistics": create(LinkStatistics, "link_statistics", 10),
         }
-        self._js = JointState()
-        self._js.name = list(joint_names)
-        self._js.header.frame_id = frames["base"]
         self._rs = RobotStateMsg()
         self._rs.header.frame_id = frames["base"]
         self._rs_filler = convert.RobotStateFiller(rtp.packing, model)
+        # the same messages written straight into their bytes (the 1 kHz path; cdr_writers)
+        self._js_bytes = JointStateWriter(rtp.packing, joint_names, frames["base"])
+        self._rs_bytes = RobotStateWriter(rtp.packing, model, frames["base"])
         self._last_id = {k: -(10**9) for k in ("joint_states", "robot_state", "wrench", "tcp_pose")}
         self._robot_mode: int | None = None
         self._errors_seen = False
@@ -235,19 +236,20 @@ class StatePublisher:
             self.published[topic] += 1
 
     def _joint_states(self, state, rec, stamp, connected) -> None:
-        msg = self._js
-        msg.header.stamp = stamp
-        convert.fill_joint_state(msg, state)
-        self.pub["joint_states"].publish(msg)
+        self.pub["joint_states"].publish(self._js_bytes.write(rec, stamp.sec, stamp.nanosec))
         if self.on_joint_states is not None:
             self.on_joint_states(state, stamp)
 
     def _robot_state(self, state, rec, stamp, connected) -> None:
-        msg = self._rs  # reused: publish() serialises before it returns
-        msg.header.stamp = stamp
         power, stop, tcp_up = self.tcp_status()  # connected: states arrive and TCP is up
-        self._rs_filler.fill(msg, rec, bool(power), int(stop or 0), connected and tcp_up)
-        self.pub["robot_state"].publish(msg)
+        power, stop, connected = bool(power), int(stop or 0), connected and tcp_up
+        data = self._rs_bytes.write(rec, stamp.sec, stamp.nanosec, power, stop, connected)
+        if data is None:  # an error bit: its names change the layout, so the message path
+            msg = self._rs  # reused: publish() serialises before it returns
+            msg.header.stamp = stamp
+            self._rs_filler.fill(msg, rec, power, stop, connected)
+            data = msg
+        self.pub["robot_state"].publish(data)
 
     def _wrench(self, state, rec, stamp, connected) -> None:
         for topic, field, frame in (("wrench", "tau_ext_in_base", self.frames["base"]),

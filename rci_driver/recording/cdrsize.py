@@ -1,4 +1,5 @@
-"""The exact CDR length of an rclpy message, to trim what `serialize_message` returns.
+"""The exact CDR length of an rclpy message, to trim what `serialize_message` returns; and where
+each field's data sits in those bytes (for writers that fill a serialized message in place).
 
 rmw_fastrtps's rmw_serialize (Jazzy) reports its *estimated* size as the buffer length, so a
 JointState comes back up to 8 bytes longer than its CDR, with undefined bytes at the end. DDS
@@ -95,3 +96,39 @@ def serialize(msg) -> bytes:
     except TypeError:  # a wstring somewhere: keep rmw's length
         return data
     return data if len(data) <= n else data[:n]
+
+
+def data_offsets(msg) -> dict[str, int]:
+    """{dotted field name: byte offset of its data in serialize(msg)} (the 4-byte encapsulation
+    header included): a basic field's value, an array's or a sequence's first element (after
+    its count), a string's count; nested messages give their fields as "header.stamp.sec", and
+    "" is the end (the message's length). Valid for messages with the same sequence lengths and
+    strings as `msg`."""
+    out: dict[str, int] = {}
+    out[""] = 4 + _offsets(msg, "", 0, out)
+    return out
+
+
+def _offsets(msg, prefix: str, pos: int, out: dict[str, int]) -> int:
+    cls = type(msg)
+    names = [s.lstrip("_") for s in cls.__slots__ if s != "_check_fields"]
+    for field, t in zip(names, cls.SLOT_TYPES, strict=True):
+        name, v = prefix + field, getattr(msg, field)
+        if isinstance(t, (d.Array, d.AbstractSequence)) and isinstance(t.value_type, d.BasicType):
+            size = _SIZES[t.value_type.typename]
+            if isinstance(t, d.AbstractSequence):
+                pos = _align(pos, 4) + 4
+            pos = _align(pos, size) if len(v) else pos
+            out[name] = 4 + pos
+            pos += len(v) * size
+        elif isinstance(t, d.NamespacedType):
+            pos = _offsets(v, name + ".", pos, out)
+        elif isinstance(t, d.BasicType):
+            size = _SIZES[t.typename]
+            pos = _align(pos, size)
+            out[name] = 4 + pos
+            pos += size
+        else:  # strings, sequences of strings or of messages: where they start
+            out[name] = 4 + _align(pos, 4)
+            pos = _field(t)(pos, v)
+    return pos
