@@ -13,6 +13,7 @@ The callback keeps its own clock (the vendor's examples do `time += 0.001` per c
 
 from __future__ import annotations
 
+import gc
 import math
 import select
 import socket
@@ -24,6 +25,7 @@ import pinocchio as pin
 from sim_client import RawClient
 
 from rci_driver import protocol as wire
+from rci_driver.scheduling import gc_paused
 
 C = wire.Command
 _SPIN = 0.0003  # s before a receive timeout from which the client busy-polls (VendorClient._wait)
@@ -95,6 +97,11 @@ class VendorClient(RawClient):
         status = self.status(C.START_MOVE, controller_mode=ctrl, motion_mode=motion)
         if status != 0:
             raise RuntimeError(f"StartMove refused, status {status}")
+        # the collector off the real-time loop (the vendor's C++ client has none): a full
+        # collection in this test process takes 30-40 ms, which on a stalled host reached the
+        # 100-cycle loss threshold; collected here, during the sleep's silence, and frozen
+        gc.collect()
+        gc.freeze()
         time.sleep(1.0)  # (2) the vendor's one-second sleep; states queue in the socket
         want = MODES[(ctrl, motion)]
         self.wait_state(lambda s: (int(s["motion_generator_mode"]),
@@ -122,6 +129,10 @@ class VendorClient(RawClient):
     def control(self, callback, max_seconds: float = 60.0) -> RunStats:
         """Run `callback(state) -> output | FINISHED` until FINISHED; raises VendorError on an
         error bit. Output: n joint positions, a 4x4 pose or (pose, psi), n joint torques."""
+        with gc_paused():
+            return self._control(callback, max_seconds)
+
+    def _control(self, callback, max_seconds: float) -> RunStats:
         kind = KIND[self.ctrl]
         stats = self.stats = RunStats()
         lp = LowPass(self.cutoff_hz)

@@ -161,6 +161,11 @@ def run_vendor(sim, name: str) -> tuple[dict, dict]:
             sim.control.set_hiccups(**HICCUPS, seed=7)
             client.start_move(*modes)
             stats = client.control(clock(step))
+    except VendorError as e:  # what the controller saw, for the failure's message
+        st = sim.control.status()
+        raise VendorError(f"{e}; {st['last_error']}; {st['command_timing']}; "
+                          f"client {client.stats}, stalled "
+                          f"{stalled_cycles(client.log)} cycles") from None
     finally:
         sim.control.clear_faults()
         client.close()
