@@ -298,12 +298,13 @@ class Recorder:
         self._info.add_time(t_ns)
         self.written += 1
 
-    def _handle(self, item: Item) -> None:
+    def _handle(self, item: Item, encoded: tuple | None = None) -> None:
+        """Write one item; `encoded`: a loop batch's (times, messages), already encoded."""
         match item:
             case Message(topic=topic, t_ns=t_ns, data=data):
                 self._add(topic, t_ns, data)
             case LoopBatch(records=records):
-                times, messages = self._encoder.encode(records)
+                times, messages = encoded or self._encoder.encode(records)
                 for t, data in zip(times.tolist(), messages, strict=True):
                     self._add(LOOP_TOPIC, t, data)
             case AddTopic(name=name, type_name=type_name, qos=qos):
@@ -319,13 +320,42 @@ class Recorder:
             with self._lock:
                 if not self._queue:
                     return
-                item = self._queue.popleft()
+                items = list(self._queue)
+                self._queue.clear()
             try:
-                self._handle(item)
-            finally:
-                if item.pending:
-                    with self._lock:
-                        self._pending -= item.pending
+                encoded = self._encode_loops(items)
+            except Exception:  # noqa: BLE001 - each batch then meets its error on its own below
+                encoded = {}
+            for item in items:
+                try:
+                    self._handle(item, encoded.get(id(item)))
+                finally:
+                    if item.pending:
+                        with self._lock:
+                            self._pending -= item.pending
+
+    def _encode_loops(self, items: list[Item]) -> dict[int, tuple]:
+        """The loop batches of one drain (~50 ms of them, one a ms) encoded in one call per run
+        between joint-slot changes: numpy's per-call cost, not the records, is what encoding a
+        batch of a few records costs. {id(batch): (times, messages)} for runs of two or more."""
+        out: dict[int, tuple] = {}
+        run: list[LoopBatch] = []
+        encoder = self._encoder
+        for item in [*items, None]:
+            if isinstance(item, LoopBatch):
+                run.append(item)
+                continue
+            if len(run) > 1:
+                times, messages = encoder.encode(np.concatenate([b.records for b in run]))
+                at = 0
+                for b in run:
+                    k = len(b.records)
+                    out[id(b)] = (times[at:at + k], messages[at:at + k])
+                    at += k
+            run = []
+            if isinstance(item, JointSlots) and list(encoder.slots) != item.slots:
+                encoder = LoopCycleEncoder(item.slots, self.frame_id)
+        return out
 
     def _flush(self) -> None:
         self._mcap.flush()  # finishes the chunk in progress
