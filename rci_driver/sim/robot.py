@@ -47,6 +47,10 @@ COUNTERS = (
     # executed commands repeating the previous one's id, commands passed over for a newer
     # arrival in the same cycle
     "stale_at_start", "resends_executed", "superseded",
+    # missed cycles in which the simulator itself woke late (this cycle or the one before: the
+    # client's answers then straddle its deadlines), which a controller that is never late
+    # would not have
+    "missed_while_late",
 )
 DI_COUNT = len(wire.DigitalInput)
 DO_COUNT = len(wire.DigitalOutput)
@@ -87,6 +91,7 @@ class SimRobot:
         self.cycle = 0
         self.message_id = 0  # id of the state being prepared / just sent
         self.hold_id = False  # set by the server while a state hiccup keeps the state back
+        self.woke_late = 0  # set by the server: the last two wake-ups' lateness, bit 0 this one
         self.report = StateReport(self)
         self.state = self.report.state
         self._reset_settings()
@@ -147,6 +152,8 @@ class SimRobot:
                     self.reflex(v)
             if self.moving and not answered:
                 self.executor.coast(self.ctrl)
+                if self.woke_late and self.loss.armed:
+                    self.counters["missed_while_late"] += 1
             if self.moving:
                 v = self.loss.account(answered, self.cycle)
                 if v is not None:

@@ -33,6 +33,7 @@ from rci_driver.sim.tcp import CommandChannel, ControlChannel
 from rci_driver.sim.udp import UdpPort
 
 _GC_EVERY = 1000  # cycles between young-generation collections (done only with slack left)
+_LATE = 0.0005  # s: a wake-up this late moves the cycle's deadline past a prompt client's answer
 _GC_SLACK = 0.0004  # s of the cycle that must remain to collect
 _PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) still lives
 
@@ -178,6 +179,7 @@ class SimServer:
                         h(ev)
                 if self.reboot_until and wake >= self.reboot_until:
                     self._finish_reboot()
+                robot.woke_late = ((robot.woke_late << 1) | (wake - deadline > _LATE)) & 3
                 robot.tick()
                 end = time.monotonic()
                 compute.add(end - wake)

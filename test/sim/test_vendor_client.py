@@ -172,7 +172,8 @@ def run_vendor(sim, name: str) -> tuple[dict, dict]:
     st = sim.control.status()
     counters = dict(st["command_timing"], client_resends=stats.resends,
                     hiccups=st["faults"]["hiccups"]["hiccups"],
-                    client_stalled=stalled_cycles(client.log))
+                    client_stalled=stalled_cycles(client.log),
+                    missed_while_late=st["counters"]["missed_while_late"])
     return st, counters
 
 
@@ -193,9 +194,11 @@ def test_vendor_trajectories_run_to_the_end_with_state_hiccups(model_sim, name):
     print(f"\n{name} {model_sim.model}: {counters}")  # pytest -s: the counters of this run
     assert not st["errors"], (st["last_error"], counters)
     assert not st["moving"]  # FINISHED -> StopMove
-    # >= 0.99, or the cycles missed beyond those the host stalled this process for within 1 %
-    # of the rate's 1000-cycle window (a host that stalls the test is not the controller's fault)
-    assert st["success_rate"] >= 0.99 or counters["missed"] - counters["client_stalled"] <= 10, \
+    # >= 0.99, or the cycles missed beyond those the host caused within 1 % of the rate's
+    # 1000-cycle window: the cycles it stalled this process for, and the misses in cycles the
+    # simulator itself woke late (a controller that is never late has neither)
+    host = counters["client_stalled"] + counters["missed_while_late"]
+    assert st["success_rate"] >= 0.99 or counters["missed"] - host <= 10, \
         (st["success_rate"], counters)
     assert counters["hiccups"] >= 2 and counters["client_resends"] >= 1, counters
     assert counters["resends_executed"] >= 1, counters  # the resends ran, by arrival
