@@ -18,12 +18,21 @@ import numpy as np
 from sensor_msgs.msg import JointState
 
 from rci_driver import protocol as wire
-from rci_driver.node.convert import _RS_FIXED, _RS_JOINT, RobotStateFiller, quaternion
+from rci_driver.node.convert import (
+    _ERR_AT,
+    _FIELD_AT,
+    _FIXED_AT,
+    _PSI_AT,
+    _RATE_AT,
+    _RS_JOINT,
+    RobotStateFiller,
+    quaternion,
+)
+from rci_driver.node.convert import _U64 as _U64_BE
 from rci_driver.recording.cdrsize import data_offsets, serialize
 
-_AT = {name: wire.STATE_DTYPE.fields[name][1] for name in wire.STATE_DTYPE.names}
 _STAMP = struct.Struct("<iI")
-_U64_BE, _U64 = struct.Struct(">Q"), struct.Struct("<Q")
+_U64 = struct.Struct("<Q")
 _POSE = struct.Struct("<7d")
 _BYTE_FIELDS = ("motion_generator_mode", "controller_mode", "robot_mode")
 
@@ -31,10 +40,9 @@ _BYTE_FIELDS = ("motion_generator_mode", "controller_mode", "robot_mode")
 def _joint_copies(packing: wire.JointPacking, names, at: dict[str, int]):
     """(dst, src, length) byte copies of n-joint fields when the arm's joints sit in the first n
     wire slots; None when they do not (then each is unpacked)."""
-    n = packing.n
-    if not np.array_equal(packing.slots, np.arange(n)):
+    if not packing.contiguous:
         return None
-    return [(at[ros], _AT[rec], 8 * n) for ros, rec in names]
+    return [(at[ros], _FIELD_AT[rec], 8 * packing.n) for ros, rec in names]
 
 
 def _write_joints(buf: bytearray, rec: np.ndarray, raw: bytes, copies, unpack,
@@ -89,14 +97,14 @@ class RobotStateWriter:
         self._copies = _joint_copies(packing, joint, at)
         self._unpack = [(at[name], name) for name in _RS_JOINT]
         # fixed-size fields and the elbow angles (four doubles in a row on both sides)
-        fixed = [(at[ros], _AT[rec], wire.STATE_DTYPE[rec].itemsize) for ros, rec in _RS_FIXED]
-        fixed.append((at["psi_m"], _AT["psi_m"], 32))
-        fixed.append((at["errors"], _AT["errors"], wire.N_ERRORS))
-        fixed.append((at["control_command_success_rate"], _AT["control_command_success_rate"], 8))
-        fixed += [(at[name], _AT[name], 1) for name in _BYTE_FIELDS]
+        fixed = [(at[ros], src, 8 * count) for ros, src, count in _FIXED_AT]
+        fixed.append((at["psi_m"], _PSI_AT, 32))
+        fixed.append((at["errors"], _ERR_AT, wire.N_ERRORS))
+        fixed.append((at["control_command_success_rate"], _RATE_AT, 8))
+        fixed += [(at[name], _FIELD_AT[name], 1) for name in _BYTE_FIELDS]
         assert [at[f] - at["psi_m"] for f in ("psi_c", "psi_vel_c", "psi_acc_c")] == [8, 16, 24]
         self._fixed = fixed
-        self._errors = slice(_AT["errors"], _AT["errors"] + wire.N_ERRORS)
+        self._errors = slice(_ERR_AT, _ERR_AT + wire.N_ERRORS)
         self._no_errors = bytes(wire.N_ERRORS)
 
     def write(self, rec: np.ndarray, sec: int, nanosec: int, motor_power: bool,
@@ -106,11 +114,11 @@ class RobotStateWriter:
             return None
         buf, at = self._buf, self._at
         _STAMP.pack_into(buf, at["header.stamp.sec"], sec, nanosec)
-        _U64.pack_into(buf, at["message_id"], _U64_BE.unpack_from(raw, _AT["message_id"])[0])
+        _U64.pack_into(buf, at["message_id"], _U64_BE.unpack_from(raw, _FIELD_AT["message_id"])[0])
         _write_joints(buf, rec, raw, self._copies, self._unpack, self.packing)
         for dst, src, k in self._fixed:
             buf[dst:dst + k] = raw[src:src + k]
-        T = np.frombuffer(raw, "<f8", 16, _AT["toolTobase_pos_m"])
+        T = np.frombuffer(raw, "<f8", 16, _FIELD_AT["toolTobase_pos_m"])
         _POSE.pack_into(buf, at["tcp_pose.position.x"], float(T[3]), float(T[7]), float(T[11]),
                         *quaternion(T))
         buf[at["motor_power"]] = 1 if motor_power else 0

@@ -90,7 +90,6 @@ class RobotStateFiller:
         self.packing = packing
         self.model = model
         n = packing.n
-        self._contiguous = bool(np.array_equal(packing.slots, np.arange(n)))
         self._joint = [(name, _FIELD_AT[name], _FIELD_AT[name] + 8 * n) for name in _RS_JOINT]
         # The generated class keeps each field in a slot "_<name>" behind a checking property.
         # Writing the slots of these already-typed arrays skips the checks (the hot path); if a
@@ -106,7 +105,7 @@ class RobotStateFiller:
     def fill(self, msg, rec: np.ndarray, motor_power: bool, safety_stop: int,
              connected: bool) -> None:
         raw = rec.tobytes()
-        if self._contiguous:
+        if self.packing.contiguous:
             for slot, a, b in self._joint_slots:
                 setattr(msg, slot, array.array("d", raw[a:b]))
         else:

@@ -185,15 +185,17 @@ class JointPacking:
     def __init__(self, wire_slots) -> None:
         self.slots = np.asarray(wire_slots, dtype=np.intp)
         self.n = len(self.slots)
-        self._contiguous = bool(np.array_equal(self.slots, np.arange(self.n)))
+        # the joints sit in the first n slots (all models do): unpack is a view, and the n
+        # values are the first 8 n bytes of a wire array
+        self.contiguous = bool(np.array_equal(self.slots, np.arange(self.n)))
 
     def unpack(self, wide: np.ndarray) -> np.ndarray:
         """7-wide -> n values (a view when the slots are 0..n-1)."""
-        return wide[: self.n] if self._contiguous else wide[self.slots]
+        return wide[: self.n] if self.contiguous else wide[self.slots]
 
     def pack(self, wide: np.ndarray, values) -> None:
         """Write n values into a 7-wide array in place; unused slots are zeroed."""
-        if self._contiguous:
+        if self.contiguous:
             wide[: self.n] = values
             if self.n < len(wide):
                 wide[self.n :] = 0.0
