@@ -78,7 +78,7 @@ def parser() -> argparse.ArgumentParser:
                         "first per id (first-per-id, the earlier rule) (default %(default)s)")
     p.add_argument("--coast-cycles", type=int, default=d["coast_cycles"].default,
                    help="cycles without a command in which the joint target goes on at the last "
-                        "command's velocity and acceleration before it stops; 0 = hold at once "
+                        "command's velocity before it stops; 0 = hold at once "
                         "(default %(default)s)")
     p.add_argument("--arm-timeout", type=float, default=d["arm_timeout"].default,
                    help="s after StartMove until loss counting starts without a command "

@@ -199,9 +199,6 @@ class CommandInbox:
             self._has_carry = False
         else:
             self.has_candidate = self._has_carry = False
-        if not self.has_candidate:
-            self._samples = 0
-        else:
-            self._samples = self._carry_samples
+        self._samples = self._carry_samples if self.has_candidate else 0
         self._carry_samples = 0
 

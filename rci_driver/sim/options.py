@@ -57,7 +57,7 @@ class SimOptions:
     limit_margin: float = 1e-9  # relative slack on every limit (float noise only)
     success_window: int = 1000  # cycles in control_command_success_rate
     # cycles without a command in which the joint target goes on at the last command's velocity
-    # and acceleration (sim/execute.py, coast), then stops; 0: it holds at once
+    # (sim/execute.py, coast), then stops; 0: it holds at once
     coast_cycles: int = 20
     # -- physics ----------------------------------------------------------------------------------
     servo_hz: float = 35.0  # joint position servo natural frequency (critically damped)

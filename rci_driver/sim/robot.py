@@ -150,11 +150,11 @@ class SimRobot:
                                       first)
                 if v is not None:
                     self.reflex(v)
-            if self.moving and not answered:
-                self.executor.coast(self.ctrl)
-                if self.woke_late and self.loss.armed:
-                    self.counters["missed_while_late"] += 1
             if self.moving:
+                if not answered:
+                    self.executor.coast(self.ctrl)
+                    if self.woke_late and self.loss.armed:
+                        self.counters["missed_while_late"] += 1
                 v = self.loss.account(answered, self.cycle)
                 if v is not None:
                     self.reflex(v)
