@@ -44,6 +44,9 @@ class IntoSimResult:
     max_per_joint: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rms_per_joint: np.ndarray = field(default_factory=lambda: np.zeros(0))
     errors: list[str] = field(default_factory=list)  # error bits the replay raised
+    # states the recording answered that the replay, behind after the host stalled it, had to
+    # pass over: where they sit the comparison is not exact (replay again)
+    passed_over: int = 0
 
     @property
     def max_error(self) -> float:
@@ -61,6 +64,9 @@ class IntoSimResult:
             lines.append(f"skipped: {s}")
         for e in self.errors:
             lines.append(f"error: {e}")
+        if self.passed_over:
+            lines.append(f"the replay passed over {self.passed_over} recorded command(s), behind "
+                         "after a stall of this process: not an exact replay")
         verdict = "within" if self.max_error <= tolerance else "OUTSIDE"
         lines.append(f"max joint error {self.max_error:.2e} rad: {verdict} the tolerance "
                      f"{tolerance:.1e} rad")
@@ -88,21 +94,24 @@ def segments(cycles: dict) -> list[Segment]:
     return out
 
 
-def _replay_motion(robot, offsets: np.ndarray, q_c: np.ndarray,
-                   timeout: float = 0.1) -> tuple[list[tuple[int, np.ndarray]], list[str]]:
+def _replay_motion(robot, offsets: np.ndarray, q_c: np.ndarray, timeout: float = 0.1
+                   ) -> tuple[list[tuple[int, np.ndarray]], list[str], int]:
     """Re-send the recorded commands as they went out: the one recorded for each state (by
     message_id offset from the motion's first), and nothing for a state the recorded loop did
     not answer. The simulator then runs the same command in each cycle as when recording,
     missed cycles included, and measures the same motion however late or stalled the
-    recorded states were. Returns (offset, measured q) per state received, and the error bits
-    the replay raised. The commands are sent as recorded, not shaped again: they were shaped
+    recorded states were. Behind after a stall of this process, only the newest state is
+    answered, as the recorded loop did. Returns (offset, measured q) per state received, the
+    error bits the replay raised, and how many recorded commands it had to pass over. The
+    commands are sent as recorded, not shaped again: they were shaped
     when they went out, and a re-shaping loop would fill the cycles the recording left empty."""
     udp = robot.udp
-    packing = wire.JointPacking(robot.spec.wire_slots)
-    state, cmd = wire.new_state(), wire.new_command()
+    packing = robot.packing
+    state, newer, cmd = wire.new_state(), wire.new_state(), wire.new_command()
     answered = dict(zip(offsets.tolist(), range(len(offsets))))
     measured: list[tuple[int, np.ndarray]] = []
     errors: list[str] = []
+    passed_over = 0
     udp.drain()  # states from before StartMove answer nothing
     base = None
     last = int(offsets[-1])
@@ -113,6 +122,11 @@ def _replay_motion(robot, offsets: np.ndarray, q_c: np.ndarray,
         mid = int(state["message_id"])
         if base is None:
             base = mid
+        while udp.recv_state(newer, 0.0):  # behind: the queued ones are measured, not answered
+            measured.append((mid - base, packing.unpack(state["q"]).copy()))
+            passed_over += (mid - base) in answered
+            state, newer = newer, state
+            mid = int(state["message_id"])
         at = mid - base
         measured.append((at, packing.unpack(state["q"]).copy()))
         if state["errors"].any():
@@ -125,7 +139,7 @@ def _replay_motion(robot, offsets: np.ndarray, q_c: np.ndarray,
             udp.send_command(cmd)
         if at >= last:
             break
-    return measured, errors
+    return measured, errors, passed_over
 
 
 def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSimResult:
@@ -170,7 +184,8 @@ def replay_into_sim(bag, model: str | None = None, priority: int = 40) -> IntoSi
                 _settle(robot, q_rec[0])
                 robot.start_move(wire.ControllerMode.JOINT_POSITION,
                                  wire.StartMotionMode.JOINT_POSITION)
-                measured, errors = _replay_motion(robot, offsets, q_c)
+                measured, errors, passed_over = _replay_motion(robot, offsets, q_c)
+                result.passed_over += passed_over
                 robot.stop_move()
                 if errors:
                     result.errors.extend(errors)

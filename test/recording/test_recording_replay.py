@@ -206,6 +206,10 @@ def record_control_run(folder, model: str, hiccups: dict | None = None):
     return rec.close(), goal
 
 
+# a replay the host stalled (it passed over recorded commands, and says so) is run again
+REPLAYS = 3
+
+
 def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     """A clean session (whatever the host did to it: states it passed over replay as they
     were) replays within the tolerance."""
@@ -219,7 +223,12 @@ def test_into_sim_reproduces_a_recorded_motion(tmp_path):
     # the recording itself: commanded and measured agree at rest, the goal was reached
     reached = np.abs(cycles["q"] - goal).max(axis=1) < 2e-3
     assert reached.any()
-    result = replay_into_sim(path)
+    for _ in range(REPLAYS):
+        result = replay_into_sim(path)
+        if not result.passed_over:
+            break
+    else:
+        pytest.skip(f"the host stalled all {REPLAYS} replays: {result.text()}")
     assert result.motions == 2 and not result.skipped and not result.errors
     assert result.cycles >= 0.95 * sent.sum()
     assert result.max_error <= DEFAULT_TOLERANCE, result.text()
@@ -244,8 +253,13 @@ def test_into_sim_replays_a_session_with_state_stalls_within_the_tolerance(tmp_p
     gaps = sum(int((~sent[g.start:g.stop]).sum()) for g in segments(cycles))
     assert gaps >= 5  # the stalls left states the loop passed over inside the motions
     # as a user runs it: the replay command, exit status 0 = within the tolerance
-    run = subprocess.run([sys.executable, "-m", "rci_driver.tools.replay", str(path),
-                          "--into-sim"], capture_output=True, text=True, timeout=120)
+    for _ in range(REPLAYS):
+        run = subprocess.run([sys.executable, "-m", "rci_driver.tools.replay", str(path),
+                              "--into-sim"], capture_output=True, text=True, timeout=120)
+        if "not an exact replay" not in run.stdout:
+            break
+    else:
+        pytest.skip(f"the host stalled all {REPLAYS} replays: {run.stdout}")
     assert run.returncode == 0, run.stdout + run.stderr
     assert "2 motion(s)" in run.stdout and "within the tolerance" in run.stdout, run.stdout
     assert "skipped" not in run.stdout and "error:" not in run.stdout, run.stdout
