@@ -31,19 +31,13 @@ from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers import run as control  # noqa: E402
 from rci_driver.errors import RciError  # noqa: E402
 from rci_driver.realtime.loop import LoopConfig, MotionFinished  # noqa: E402
-from rci_driver.scheduling import gc_paused, make_normal, make_realtime  # noqa: E402
+from rci_driver.scheduling import gc_paused, host_steal_s, make_normal, make_realtime  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 
 def hog() -> subprocess.Popen:
     """A process that keeps one core busy (the other core of a 2-core machine)."""
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
-
-
-def steal_s() -> float:
-    """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat steal)."""
-    with open("/proc/stat") as f:
-        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 
 
 def percentiles_us(ns: np.ndarray) -> str:
@@ -154,13 +148,13 @@ def one_load(load: str, model: str, seconds: float, priority: int, spin) -> floa
         echo = None
         for name in ("baseline echo", "rci_driver"):
             sim.control.reset_counters()
-            steal0 = steal_s()
+            steal0 = host_steal_s()
             resp = (run_driver(robot, seconds, priority, spin) if echo is not None
                     else run_baseline(robot, seconds, priority))
             fig = sim_figures(sim)
             extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
                      if echo is not None else "")
-            p = report(load, name, resp, fig, steal_s() - steal0, echo, extra)
+            p = report(load, name, resp, fig, host_steal_s() - steal0, echo, extra)
             if echo is None:
                 echo = p
     return p / echo
@@ -195,13 +189,13 @@ def two_arms(load: str, seconds: float, priority: int) -> float:
     models = ("xMatePro7", "xMate3")
     procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out, SIM_ARGS))
              for m in models]
-    steal0 = steal_s()
+    steal0 = host_steal_s()
     for p in procs:
         p.start()
     results = dict(out.get(timeout=4 * seconds + 120) for _ in procs)
     for p in procs:
         p.join(30)
-    stolen = steal_s() - steal0
+    stolen = host_steal_s() - steal0
     worst = 0.0
     for model in models:
         res = results[model]

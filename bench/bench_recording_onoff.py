@@ -21,10 +21,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from bench_loop import hog, steal_s
+from bench_loop import hog
 from bench_node import link_figures, run_node
 
 from rci_driver.recording import bagmeta, bagread
+from rci_driver.scheduling import host_steal_s
 
 
 def merge(runs: list[dict]) -> dict:
@@ -133,9 +134,9 @@ def main() -> None:
                     folder = Path(tmp) / f"{k}" if kind == "on" else None
                     if folder is not None:
                         folder.mkdir()
-                    t0 = steal_s()
+                    t0 = host_steal_s()
                     r = run_node(args.model, args.seconds, args.priority, folder, rates)
-                    r["steal"] = steal_s() - t0
+                    r["steal"] = host_steal_s() - t0
                     runs[kind].append(r)
                     f = link_figures(r["link"])
                     print(f"round {k + 1} recording {kind:3}: p99.9 {f.get('p99.9', 0):7.1f} µs, "

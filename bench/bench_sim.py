@@ -25,9 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_loop import hog, steal_s  # noqa: E402
+from bench_loop import hog  # noqa: E402
 
 from rci_driver import protocol as wire  # noqa: E402
+from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 from rci_driver.spec import load_spec  # noqa: E402
 
@@ -133,10 +134,10 @@ def main() -> None:
         except BlockingIOError:
             pass
         h = hog() if a.hog else None
-        steal0 = steal_s()
+        steal0 = host_steal_s()
         try:
             stamps, ids = listen(sock, a.seconds, answer)
-            steal = (steal_s() - steal0) * 1e3
+            steal = (host_steal_s() - steal0) * 1e3
             status = sim.control.status()
         finally:
             if h is not None:

@@ -20,13 +20,16 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_loop import steal_s  # noqa: E402
-
 from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers.run import loop_config_for  # noqa: E402
 from rci_driver.realtime.loop import CallbackController, MotionFinished, OutputKind, RealtimeLoop  # noqa: E402
-from rci_driver.scheduling import gc_paused, make_normal, make_realtime  # noqa: E402
+from rci_driver.scheduling import (  # noqa: E402
+    gc_paused,
+    host_steal_s,  # noqa: E402
+    make_normal,
+    make_realtime,
+)
 from rci_driver.shaping import MODES  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
@@ -139,7 +142,7 @@ def main() -> None:
                 warm()
 
         loop._warm = counted_warm
-        steal0 = steal_s()
+        steal0 = host_steal_s()
         if args.priority or args.cpu is not None:
             print(make_realtime(args.priority, args.cpu).summary())
         try:
@@ -148,7 +151,7 @@ def main() -> None:
         finally:
             make_normal()
             robot.stop_move()
-        stolen = steal_s() - steal0
+        stolen = host_steal_s() - steal0
     t = st.t[: st.i]
     ok = (t > 0).all(axis=1)  # cycles that went through every stage (not hold/finish)
     t, modes = t[ok], st.mode[: st.i][ok]

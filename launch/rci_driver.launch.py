@@ -19,7 +19,7 @@ ARGUMENTS = [(name, getattr(Args, name)) for name in HELP]
 def generate_launch_description() -> LaunchDescription:
     declared = [DeclareLaunchArgument(name, default_value=text(default),
                                       description=HELP[name]) for name, default in ARGUMENTS]
-    cmd = [sys.executable, "-m", "rci_driver.tools.bringup"]
+    cmd = [sys.executable, "-m", "rci_driver.bringup"]
     for name, _ in ARGUMENTS:
         cmd += [[f"{name}:=", LaunchConfiguration(name)]]
     return LaunchDescription([*declared, ExecuteProcess(cmd=cmd, output="screen",

@@ -151,6 +151,16 @@ class SpinClaim:
             os.close(fd)  # closing the only descriptor drops the lock
 
 
+def host_steal_s() -> float:
+    """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat steal):
+    what benchmarks and timing-sensitive tests report, or discount, as the host's."""
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def at_realtime_priority() -> bool:
     """The calling thread runs SCHED_FIFO or SCHED_RR (a busy-wait there starves others)."""
     return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)

@@ -33,24 +33,28 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from tf2_msgs.msg import TFMessage  # noqa: E402
 from trajectory_msgs.msg import JointTrajectoryPoint  # noqa: E402
 
+from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim.process import SimProcess  # noqa: E402
 from rci_driver.tools.bringup import UsageError, parse  # noqa: E402
 from rci_msgs.msg import ControllerState  # noqa: E402
 
 ACTION = "joint_trajectory_controller/follow_joint_trajectory"
 GLOBAL = {"/rosout", "/parameter_events", "/tf", "/tf_static"}  # shared by design
-# Measured on this 2-core machine with both arms moving (bench/bench_two_arms.py): >= 99.9 %;
-# the test asserts a functional floor with margin for a loaded host.
-MIN_SUCCESS = 0.99
+# The issue's figure for each link while both move. Misses in cycles the simulator itself woke
+# late for (no state went out on time, so no client could have answered it), and up to one per
+# ms the hypervisor stole from this VM meanwhile, are the host's, not the link's; MIN_RAW bounds
+# all misses.
+MIN_SUCCESS = 0.999
+MIN_RAW = 0.99
 
 
 class Bringup:
-    """`python -m rci_driver.tools.bringup name:=value ...` as a subprocess."""
+    """`python -m rci_driver.bringup name:=value ...` as a subprocess, as the issue names it."""
 
     def __init__(self, ros_params: dict | None = None, **args) -> None:
         self.args = {"record": False, **args}
         self._log = tempfile.TemporaryFile()
-        cmd = [sys.executable, "-m", "rci_driver.tools.bringup"]
+        cmd = [sys.executable, "-m", "rci_driver.bringup"]
         cmd += [f"{k}:={_text(v)}" for k, v in self.args.items()]
         cmd += ["--ros-args", "-p", "realtime.priority:=70"]
         for k, v in (ros_params or {}).items():
@@ -236,10 +240,12 @@ def test_two_arms_at_once(client):
                                    0.2 if ns == "left" else -0.15, 2.0)
         before = {ns: sim.control.status()["counters"] for ns, sim in
                   (("left", left_sim), ("right", right_sim))}
+        steal0 = host_steal_s()
         handles = {ns: send(client, f"/{ns}", g)[1] for ns, g in goals.items()}
         for ns, h in handles.items():
             res = wait_future(h.get_result_async(), 30.0, f"{ns} result")
             assert res.status == GoalStatus.STATUS_SUCCEEDED, (ns, res.result.error_string)
+        stolen_ms = int((host_steal_s() - steal0) * 1e3)
         for ns, sim, j, d in (("left", left_sim, 0, 0.2), ("right", right_sim, 1, -0.15)):
             s = sim.control.status()
             q = np.array(s["q"])
@@ -249,8 +255,13 @@ def test_two_arms_at_once(client):
             after, b = s["counters"], before[ns]
             sent = after["states_sent"] - b["states_sent"]
             missed = after["missed_cycles"] - b["missed_cycles"]
+            late = after["missed_while_late"] - b["missed_while_late"]
             assert sent > 1500 and not s["errors"]
-            assert 1.0 - missed / sent >= MIN_SUCCESS, (ns, missed, sent)
+            link = max(0, missed - late - stolen_ms)  # a ms stolen from the VM: a cycle at most
+            print(f"{ns}: {sent} states, {missed} missed ({late} while the simulator was late, "
+                  f"host steal {stolen_ms} ms)")
+            assert 1.0 - link / sent >= MIN_SUCCESS, (ns, missed, late, stolen_ms, sent)
+            assert 1.0 - missed / sent >= MIN_RAW, (ns, missed, late, stolen_ms, sent)
     finally:
         codes = {ns: b.stop() for ns, b in arms.items()}
         left_sim.stop()

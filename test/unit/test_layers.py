@@ -18,6 +18,8 @@ BOTTOM = ("errors", "spec", "geometry", "scheduling", "numeric")
 LAYERS = ("protocol", "kinematics", "description", "motion", "shaping", "client", "realtime",
           "controllers", "recording", "node", "sim", "tools")
 SIM_MAY_IMPORT = frozenset(BOTTOM + ("protocol", "geometry", "kinematics", "sim"))
+# Flat modules at the top: `python -m rci_driver.<name>` names that forward to a tool, nothing more.
+ENTRY_POINTS = ("bringup",)
 
 
 def layer_of(module: str) -> str:
@@ -29,6 +31,8 @@ def layer_of(module: str) -> str:
 def rank(layer: str) -> int:
     if layer in BOTTOM:
         return BOTTOM.index(layer)  # the bottom modules are ordered among themselves too
+    if layer in ENTRY_POINTS:
+        return len(BOTTOM) + len(LAYERS)
     return len(BOTTOM) + LAYERS.index(layer)
 
 
@@ -60,7 +64,7 @@ def modules() -> list[Path]:
 
 def test_every_module_is_in_a_known_layer():
     unknown = sorted({layer_of(".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts))
-                      for p in modules()} - set(BOTTOM) - set(LAYERS))
+                      for p in modules()} - set(BOTTOM) - set(LAYERS) - set(ENTRY_POINTS))
     assert not unknown, f"add these to the layer order (README.md, Layout) or move them: {unknown}"
 
 
@@ -111,4 +115,11 @@ def test_the_readme_layout_lists_every_layer_in_order():
     folders = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists())
     assert folders == sorted(LAYERS)
     flat = sorted(p.stem for p in PACKAGE.glob("*.py") if p.name != "__init__.py")
-    assert set(flat) <= set(BOTTOM), f"flat modules outside the bottom: {set(flat) - set(BOTTOM)}"
+    assert set(flat) <= set(BOTTOM + ENTRY_POINTS), \
+        f"flat modules outside the bottom: {set(flat) - set(BOTTOM + ENTRY_POINTS)}"
+
+
+def test_an_entry_point_only_forwards_to_a_tool():
+    for name in ENTRY_POINTS:
+        found = {m for _, m in imports_of(PACKAGE / f"{name}.py")}
+        assert found == {f"rci_driver.tools.{name}"}, found
