@@ -213,3 +213,51 @@ def test_list_controllers_nests_controller_info():
     )
     back = deserialize_message(serialize_message(resp), ListControllers.Response)
     assert back.controllers[0].parameter_names == ["gain"] and back.active == "joint_position"
+
+
+# control_msgs 5.8.0 (Jazzy), as ../shared/spec/ros-interfaces.md lists it: the fields, in order,
+# that its type hash is computed from. Rolling's 6.x adds a goal `priority` and feedback indices,
+# a different hash that Jazzy's MoveIt would refuse. Where the system has control_msgs this checks
+# the system's package, which must be the same.
+CONTROL_MSGS_5_8 = {
+    "Goal": [("trajectory", "trajectory_msgs/JointTrajectory"),
+             ("multi_dof_trajectory", "trajectory_msgs/MultiDOFJointTrajectory"),
+             ("path_tolerance", "sequence<control_msgs/JointTolerance>"),
+             ("component_path_tolerance", "sequence<control_msgs/JointComponentTolerance>"),
+             ("goal_tolerance", "sequence<control_msgs/JointTolerance>"),
+             ("component_goal_tolerance", "sequence<control_msgs/JointComponentTolerance>"),
+             ("goal_time_tolerance", "builtin_interfaces/Duration")],
+    "Result": [("error_code", "int32"), ("error_string", "string")],
+    "Feedback": [("header", "std_msgs/Header"), ("joint_names", "sequence<string>"),
+                 ("desired", "trajectory_msgs/JointTrajectoryPoint"),
+                 ("actual", "trajectory_msgs/JointTrajectoryPoint"),
+                 ("error", "trajectory_msgs/JointTrajectoryPoint"),
+                 ("multi_dof_joint_names", "sequence<string>"),
+                 ("multi_dof_desired", "trajectory_msgs/MultiDOFJointTrajectoryPoint"),
+                 ("multi_dof_actual", "trajectory_msgs/MultiDOFJointTrajectoryPoint"),
+                 ("multi_dof_error", "trajectory_msgs/MultiDOFJointTrajectoryPoint")],
+    "JointTolerance": [("name", "string"), ("position", "double"), ("velocity", "double"),
+                       ("acceleration", "double")],
+    "JointComponentTolerance": [("joint_name", "string"), ("component", "uint16"),
+                                ("position", "double"), ("velocity", "double"),
+                                ("acceleration", "double")],
+}
+
+
+def test_control_msgs_has_the_jazzy_5_8_fields():
+    """The hash is upstream's exactly when the fields are (the spec page): the same generator built
+    our tf2_msgs, whose hash test_tf checks against the one Jazzy nodes announce."""
+    pytest.importorskip("control_msgs")
+    from control_msgs.action import FollowJointTrajectory
+    from control_msgs.msg import JointComponentTolerance, JointTolerance
+
+    types = {"Goal": FollowJointTrajectory.Goal, "Result": FollowJointTrajectory.Result,
+             "Feedback": FollowJointTrajectory.Feedback, "JointTolerance": JointTolerance,
+             "JointComponentTolerance": JointComponentTolerance}
+    for name, want in CONTROL_MSGS_5_8.items():
+        assert list(types[name].get_fields_and_field_types().items()) == want, name
+    r = FollowJointTrajectory.Result
+    assert (r.SUCCESSFUL, r.INVALID_GOAL, r.INVALID_JOINTS, r.OLD_HEADER_TIMESTAMP,
+            r.PATH_TOLERANCE_VIOLATED, r.GOAL_TOLERANCE_VIOLATED) == (0, -1, -2, -3, -4, -5)
+    c = JointComponentTolerance
+    assert (c.X_AXIS, c.Y_AXIS, c.Z_AXIS, c.TRANSLATION, c.ROTATION) == (1, 2, 3, 4, 5)
