@@ -21,6 +21,7 @@ import os
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -113,6 +114,25 @@ def run_driver(robot: Robot, seconds: float, priority: int,
     return s.response_ns[: min(s.count, len(s.response_ns))].copy()
 
 
+CPU: int | None = None  # --cpu: the client's thread only, while it runs (realtime.cpu)
+
+
+@contextmanager
+def pinned():
+    """Pin the calling thread to CPU for a client run, as realtime.cpu pins the loop. Pinning the
+    whole bench would pin the simulators and the hog it starts to the same core (they inherit
+    the affinity): a loop spinning there at the simulator's priority then starves it."""
+    if CPU is None:
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {CPU})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 TARGET_RATIO, TARGET_US, TARGET_SUCCESS, TARGET_RUN = 3.0, 200.0, 0.9995, 3
 SIM_ARGS: tuple[str, ...] = ()  # more simulator options (--sim-arg)
 
@@ -149,8 +169,9 @@ def one_load(load: str, model: str, seconds: float, priority: int, spin) -> floa
         for name in ("baseline echo", "rci_driver"):
             sim.control.reset_counters()
             steal0 = host_steal_s()
-            resp = (run_driver(robot, seconds, priority, spin) if echo is not None
-                    else run_baseline(robot, seconds, priority))
+            with pinned():
+                resp = (run_driver(robot, seconds, priority, spin) if echo is not None
+                        else run_baseline(robot, seconds, priority))
             fig = sim_figures(sim)
             extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
                      if echo is not None else "")
@@ -218,7 +239,8 @@ def main() -> None:
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (0 = none)")
     ap.add_argument("--spin-us", type=float, default=None,
                     help="the loop's busy-wait before each state (default: LoopConfig's)")
-    ap.add_argument("--cpu", type=int, default=None, help="pin the clients to this CPU")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="pin the client threads to this CPU while they run (one arm)")
     ap.add_argument("--arms", type=int, default=1, choices=(1, 2),
                     help="2: two simulators and two loops at once (xMatePro7 and xMate3)")
     ap.add_argument("--sim-arg", action="append", default=[],
@@ -228,8 +250,8 @@ def main() -> None:
     SIM_ARGS = tuple(args.sim_arg)
     loads = ["idle"] + (["hog"] if args.hog else [])
     spin = None if args.spin_us is None else args.spin_us * 1e-6
-    if args.cpu is not None:
-        os.sched_setaffinity(0, {args.cpu})
+    global CPU
+    CPU = args.cpu
     print(f"{args.model if args.arms == 1 else 'xMatePro7 + xMate3 at once'}, {args.seconds:g} s "
           f"per run, client SCHED_FIFO {args.priority}, {os.cpu_count()} cores"
           f"{f', clients pinned to CPU {args.cpu}' if args.cpu is not None else ''}, load "

@@ -27,11 +27,19 @@ class PassStream:
         self.n = n
         self.lo, self.hi = s.q_min.tolist(), s.q_max.tolist()
         u = s._check
-        self.iv, self.ivc, self.ia, self.ij, self.ivr = (u.ilim[r].tolist() for r in range(5))
-        self.inear = u.ilim[5].tolist()
-        self.mid = u.mid.tolist()
-        self.i2j = u.i2j.tolist()
-        self.ih = 1.0 / s._h
+        h = s._h
+        # LimitUsage's shares, each <= 1, rewritten on the differences d0 = x - p1, d1 = p1 - p2,
+        # d2 = p2 - p3 (one cycle apart), so that no per-coordinate 1/h scaling is left:
+        #   |v0| = |d0|/h <= v             ->  |d0| <= v h
+        #   vc = |v0 + a0 h/2| = |d0 + (d0 - d1)/2|/h <= v
+        #   |a0| = |d0 - d1|/h^2 <= a      ->  |e| <= a h^2,  e = d0 - d1
+        #   |j| = |e - d1 + d2|/h^3 <= j
+        #   vc + a0^2/2jb <= v             ->  h vc + e^2 (1/2jb)/h^3 <= v h
+        v, vc, a, j, vr = (1.0 / u.ilim[r] for r in range(5))
+        self.limits = list(zip(
+            self.lo, self.hi, (v * h).tolist(), (vc * h).tolist(), (a * h * h).tolist(),
+            (j * h ** 3).tolist(), (u.i2j / h ** 3).tolist(), (vr * h).tolist(),
+            u.mid.tolist(), u.ilim[5].tolist()))
         self.gain = s._gain
         self.rows: list[list[float]] | None = None  # the last 4 targets, oldest first, or None
         self._spare = [0.0] * n  # the next command's list (the oldest row, recycled)
@@ -62,31 +70,28 @@ class PassStream:
             return None
         if total - total != 0.0:  # NaN or inf somewhere: the general path names it
             return None
-        rows, ih, gain = self.rows, self.ih, self.gain
+        rows, gain = self.rows, self.gain
         p3, p2, p1 = rows[1], rows[2], rows[3]
-        lo, hi, mid = self.lo, self.hi, self.mid
-        iv, ivc, ia, ij, ivr, inear, i2j = (self.iv, self.ivc, self.ia, self.ij, self.ivr,
-                                           self.inear, self.i2j)
         c = self._spare if commit else self._dry
-        for i in range(self.n):
-            xi = x[i]
-            if xi < lo[i]:
-                xi = lo[i]
-            elif xi > hi[i]:
-                xi = hi[i]
-            q1 = p1[i]
+        i = 0
+        for xi, q1, q2, q3, (lo, hi, lv, lvc, la, lj, k, lvr, mid, inear) in zip(
+                x, p1, p2, p3, self.limits):
+            if xi < lo:
+                xi = lo
+            elif xi > hi:
+                xi = hi
             if gain is not None:
                 xi = q1 + (xi - q1) * gain
             c[i] = xi
-            v0 = (xi - q1) * ih
-            v1 = (q1 - p2[i]) * ih
-            a0 = (v0 - v1) * ih
-            j = (a0 - (v1 - (p2[i] - p3[i]) * ih) * ih) * ih
-            vc = abs(v0 + a0 * 0.5 / ih)
+            i += 1
+            d0 = xi - q1
+            d1 = q1 - q2
+            e = d0 - d1
+            vc = abs(d0 + 0.5 * e)
             # each share of its limit at most 1 (written as comparisons: no max() call)
-            if not (abs(v0) * iv[i] <= 1.0 and vc * ivc[i] <= 1.0 and abs(a0) * ia[i] <= 1.0
-                    and abs(j) * ij[i] <= 1.0 and (vc + a0 * a0 * i2j[i]) * ivr[i] <= 1.0
-                    and abs(xi - mid[i]) * inear[i] <= 1.0):
+            if not (-lv <= d0 <= lv and vc <= lvc and -la <= e <= la
+                    and -lj <= e - d1 + q2 - q3 <= lj and vc + e * e * k <= lvr
+                    and abs(xi - mid) * inear <= 1.0):
                 return None
         if commit:
             self._spare = rows[0]
