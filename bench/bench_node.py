@@ -1,13 +1,14 @@
 """The ROS 2 node against the simulator, beside the client alone: what ROS costs the 1 kHz loop.
 
+0. the baseline of the same run: a bare echo client (bench_loop's) for min(N, 30) s;
 1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
 2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz and
    recording on, MoveJoints goals back and forth for N s, this process subscribing to both;
 3. overload, on purpose: every state topic at 1 kHz (joint_states, robot_state, wrench,
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
-Printed side by side: loop response time (client: every cycle; node: per 1000-cycle window
-from link_statistics), the simulated controller's success rate, missed cycles and longest miss
+Printed side by side: loop response time (echo and client: every cycle; node: per 1000-cycle
+window from link_statistics), each p99.9 as a multiple of the echo's, the simulated controller's success rate, missed cycles and longest miss
 run, then the node's achieved topic rates, topic latency (header stamp -> receipt here) and CPU
 use of the node process and of its real-time child (from /proc/<pid>/stat), idle and moving.
 With --hog a busy process competes for the CPUs during both runs.
@@ -29,7 +30,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "test"))
 
-from bench_loop import hog, percentiles_us  # noqa: E402
+from bench_loop import hog, percentiles_us, run_baseline  # noqa: E402
 from helpers import ros_env  # noqa: E402
 
 os.environ.update(ros_env())
@@ -141,11 +142,16 @@ def goals(q0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 
 
+ECHO_SECONDS = 30.0  # the echo baseline's length (at most the bench's --seconds)
+
+
 def run_client(model: str, seconds: float, priority: int) -> dict:
     with SimProcess(model, loss_threshold=1000) as sim:
         robot = Robot(sim.address, sim.port, sim.client_address, sim.client_port, model=model)
         try:
             robot.set_motor_power(True)
+            # the baseline of the same run: a bare echo on the same simulator
+            echo = run_baseline(robot, min(seconds, ECHO_SECONDS), priority)
             qa, qb = goals(robot.read_state().q.copy())
             sim.control.reset_counters()
             responses, moves = [], 0
@@ -156,7 +162,7 @@ def run_client(model: str, seconds: float, priority: int) -> dict:
                 responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
                 moves += 1
             return {"responses": np.concatenate(responses), "moves": moves,
-                    "sim": sim_counters(sim)}
+                    "sim": sim_counters(sim), "echo": echo}
         finally:
             robot.close()
 
@@ -284,15 +290,21 @@ def link_figures(messages: list) -> dict:
 
 def report(client: dict, node: dict, seconds: float) -> None:
     print(f"\n=== loop ({seconds:g} s of MoveJoints / move_j back and forth, speed 0.3) ===")
+    e = client["echo"]
+    echo = float(np.percentile(e, 99.9) / 1000)
+    print(f"baseline echo  response {percentiles_us(e)}   ({len(e)} cycles, no shaping)")
     r = client["responses"]
+    ratio = float(np.percentile(r, 99.9) / 1000) / echo
     print(f"client alone   response {percentiles_us(r)}   ({len(r)} cycles, "
-          f"{client['moves']} moves)")
+          f"{client['moves']} moves)  p99.9 {ratio:.1f}x the echo's")
     f = link_figures(node["link"])
     if f:
         print(f"node           response p50 {f['p50']:7.1f}  p99 {f['p99']:7.1f} (worst window "
               f"{f['p99 worst']:.1f})  p99.9 {f['p99.9']:7.1f} (worst {f['p99.9 worst']:.1f})  "
               f"max {f['max']:8.1f} µs   (per 1000-cycle window, {f['windows']} windows, "
               f"{node['moves']} moves)")
+        print(f"               p99.9 {f['p99.9'] / echo:.1f}x the echo's (median window; worst "
+              f"window {f['p99.9 worst'] / echo:.1f}x)")
         last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
