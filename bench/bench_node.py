@@ -8,8 +8,9 @@
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
 Printed side by side: loop response time (echo and client: every cycle; node: per 1000-cycle
-window from link_statistics), each p99.9 as a multiple of the echo's, the simulated controller's success rate, missed cycles and longest miss
-run, then the node's achieved topic rates, topic latency (header stamp -> receipt here) and CPU
+window from link_statistics), each p99.9 as a multiple of the echo's, the simulated
+controller's success rate, missed cycles and longest miss run, then the node's achieved topic
+rates, topic latency (header stamp -> receipt here) and CPU
 use of the node process and of its real-time child (from /proc/<pid>/stat), idle and moving.
 With --hog a busy process competes for the CPUs during both runs.
 
