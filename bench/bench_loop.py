@@ -121,7 +121,7 @@ CPU: int | None = None  # --cpu: the client's thread only, while it runs (realti
 def pinned():
     """Pin the calling thread to CPU for a client run, as realtime.cpu pins the loop. Pinning the
     whole bench would pin the simulators and the hog it starts to the same core (they inherit
-    the affinity): a loop spinning there at the simulator's priority then starves it."""
+    the affinity), which measures a shared core, not a pinned loop."""
     if CPU is None:
         yield
         return

@@ -10,8 +10,8 @@
 Printed side by side: loop response time (echo and client: every cycle; node: per 1000-cycle
 window from link_statistics), each p99.9 as a multiple of the echo's, the simulated
 controller's success rate, missed cycles and longest miss run, then the node's achieved topic
-rates, topic latency (header stamp -> receipt here) and CPU
-use of the node process and of its real-time child (from /proc/<pid>/stat), idle and moving.
+rates, topic latency (header stamp -> receipt here) and CPU use of the node process and of its
+real-time child (from /proc/<pid>/stat), idle and moving.
 With --hog a busy process competes for the CPUs during both runs.
 
     .venv/bin/python bench/bench_node.py --seconds 60 [--hog] [--priority 80]

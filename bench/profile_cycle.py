@@ -24,12 +24,7 @@ from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers.run import loop_config_for  # noqa: E402
 from rci_driver.realtime.loop import CallbackController, MotionFinished, OutputKind, RealtimeLoop  # noqa: E402
-from rci_driver.scheduling import (  # noqa: E402
-    gc_paused,
-    host_steal_s,  # noqa: E402
-    make_normal,
-    make_realtime,
-)
+from rci_driver.scheduling import gc_paused, host_steal_s, make_normal, make_realtime  # noqa: E402
 from rci_driver.shaping import MODES  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 

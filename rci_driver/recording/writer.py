@@ -312,8 +312,7 @@ class Recorder:
             case Metadata(name=name, values=values):
                 self._mcap.add_metadata(name, values)
             case JointSlots(slots=slots):
-                if list(self._encoder.slots) != slots:
-                    self._encoder = LoopCycleEncoder(slots, self.frame_id)
+                self._encoder = self._encoder_for(self._encoder, slots)
 
     def _drain(self) -> None:
         while True:
@@ -353,9 +352,15 @@ class Recorder:
                     out[id(b)] = (times[at:at + k], messages[at:at + k])
                     at += k
             run = []
-            if isinstance(item, JointSlots) and list(encoder.slots) != item.slots:
-                encoder = LoopCycleEncoder(item.slots, self.frame_id)
+            if isinstance(item, JointSlots):
+                encoder = self._encoder_for(encoder, item.slots)
         return out
+
+    def _encoder_for(self, encoder: LoopCycleEncoder, slots: list[int]) -> LoopCycleEncoder:
+        """The encoder for these joint slots: `encoder` if it has them, else a new one."""
+        if list(encoder.slots) == slots:
+            return encoder
+        return LoopCycleEncoder(slots, self.frame_id)
 
     def _flush(self) -> None:
         self._mcap.flush()  # finishes the chunk in progress

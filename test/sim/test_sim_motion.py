@@ -452,7 +452,7 @@ def test_bit0_and_bit3_measured_position_and_velocity(client, sim):
     _violation(client, sim, "torque", ramp(2.0), B.ACTUAL_JOINT_VELOCITY, (4, 0), cycles=3000)
 
 
-def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float]:
+def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str]]:
     """Joint 1 at a steady 1.8 rad/s (limit 2.175), smooth in and out; `gap` states in the
     middle go unanswered, and the next answer is the trajectory's sample for its id (a client
     that was late answers where its trajectory is by then). Returns (steady measured velocity,
@@ -500,10 +500,10 @@ def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float]:
 
 
 def test_a_late_client_catching_up_does_not_overshoot():
-    """Cycles without a command: the joint target coasts on with the last command's velocity
-    and acceleration, so the answer after an 8-cycle gap, 9 samples on, is no step for the
-    servo. Negative control: a simulator that holds the target at once (--coast-cycles 0)
-    sees the same gap as a step: the arm overshoots to the velocity limit (bit 3 here)."""
+    """Cycles without a command: the joint target coasts on with the last command's velocity,
+    so the answer after an 8-cycle gap, 9 samples on, is no step for the servo. Negative
+    control: a simulator that holds the target at once (--coast-cycles 0) sees the same gap as
+    a step: the arm overshoots to the velocity limit (bit 3 here)."""
     results = {}
     for coast in (20, 0):
         with SimProcess(loss_threshold=500, extra_args=["--motors-on", "--coast-cycles",
