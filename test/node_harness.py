@@ -28,6 +28,7 @@ from rci_driver.sim.process import SimProcess, pick_endpoint
 
 PLUGINS = REPO / "test" / "plugins"
 NODE = "/rci_driver"
+ASK_AGAIN = 2.0  # s: the readiness probe is asked again after this (see NodeUnderTest.wait_ready)
 
 
 def plugin_path(folder: Path) -> list[str]:
@@ -186,8 +187,22 @@ class NodeUnderTest:
         left = max(1.0, deadline - time.monotonic())
         if not params.wait_for_service(left):
             raise RuntimeError(f"the node's get_parameters did not come up:\n{self.output()}")
-        wait_future(params.call_async(GetParameters.Request(names=["robot_model"])),
-                    max(1.0, deadline - time.monotonic()), "the node's first answer")
+        # Asked again every ASK_AGAIN s: a service can match the request before the client's
+        # response reader, and rmw_fastrtps then drops the response (ros2/rmw_fastrtps#390), so
+        # a first call can go unanswered for good on a loaded host. get_parameters is harmless
+        # to repeat.
+        request = GetParameters.Request(names=["robot_model"])
+        while True:
+            fut = params.call_async(request)
+            try:
+                wait_future(fut, min(ASK_AGAIN, max(0.1, deadline - time.monotonic())),
+                            "the node's first answer")
+                return
+            except TimeoutError:
+                params.remove_pending_request(fut)
+                if self.proc.poll() is not None or time.monotonic() > deadline:
+                    raise TimeoutError(f"the node's first answer: none in {timeout} s:\n"
+                                       f"{self.output()}") from None
 
     def output(self) -> str:
         if self._log is None:
