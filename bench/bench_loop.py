@@ -1,9 +1,14 @@
 """The client's 1 kHz loop against the simulator: response time, success rate, missed cycles.
 
-Two clients in the same run, idle and (with --hog) with a busy process on the other core:
+Three clients in the same run, idle and (with --hog) with a busy process on the other core:
 * baseline: a bare echo client (receive, answer the same id with the measured q; no shaping,
   no controller) — the floor of Python UDP request/reply on this machine;
-* rci_driver: control() with a callback streaming a smooth joint motion, through shaping.
+* rci_driver: control() with a callback streaming a smooth joint motion in time, through
+  shaping; declared as not reading the state (reads_state=False), so the loop runs it a cycle
+  ahead and answers each state with only the send;
+* rci_driver, reads state: the same callback declared as reading the state (the default), so
+  it runs, and is shaped, after each state arrives. Printed, and its ratio on the line before
+  the last.
 Targets (issue 14): response p99.9 <= 3x the echo's p99.9 of the same run and <= 200 µs,
 success rate >= 99.95 %, no run of >= 3 missed cycles. --cpu pins both clients (realtime.cpu).
 --arms 2: two simulators (xMatePro7, xMate3) and two clients in two processes at once, both
@@ -89,7 +94,7 @@ def run_baseline(robot: Robot, seconds: float, priority: int) -> np.ndarray:
 
 
 def run_driver(robot: Robot, seconds: float, priority: int,
-               spin: float | None = None) -> np.ndarray:
+               spin: float | None = None, reads_state: bool = False) -> np.ndarray:
     q0 = robot.read_state().q.copy()
     amp = np.full(robot.spec.n, 0.15)
     f = 0.25  # Hz: 0.24 rad/s peak, well inside every limit
@@ -105,7 +110,7 @@ def run_driver(robot: Robot, seconds: float, priority: int,
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
     try:
         config = LoopConfig() if spin is None else LoopConfig(spin=spin)
-        control.control(robot, wave, config=config, priority=priority)
+        control.control(robot, wave, config=config, priority=priority, reads_state=reads_state)
     except RciError as e:  # report what the run achieved until the controller stopped it
         print(f"       run stopped after {k[0]} cycles: {e}")
         robot.automatic_error_recovery()
@@ -149,36 +154,47 @@ def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
     """Print one client's figures; returns its p99.9 (µs)."""
     p999 = float(np.percentile(resp, 99.9) / 1000) if len(resp) else float("nan")
     ratio = f"  p99.9 {p999 / echo_p999:.1f}x the echo's" if echo_p999 else ""
-    print(f"[{load:4}] {name:<14} response {percentiles_us(resp)}{ratio}")
-    print(f"       {'':<14} sim: success {fig['success'] * 100:7.3f} % (last "
+    print(f"[{load:4}] {name:<23} response {percentiles_us(resp)}{ratio}")
+    print(f"       {'':<23} sim: success {fig['success'] * 100:7.3f} % (last "
           f"1000 cycles {fig['window'] * 100:.1f} %)  missed "
           f"{fig['missed']}  longest miss run {fig['longest']}  states "
           f"{fig['states']}  -> {'meets' if meets(resp, fig, echo_p999) else 'MISSES'} "
           f"targets{extra}")
-    print(f"       {'':<14} host steal during the run {stolen:.2f} s, load average "
+    print(f"       {'':<23} host steal during the run {stolen:.2f} s, load average "
           f"{os.getloadavg()[0]:.2f}")
     return p999
 
 
-def one_load(load: str, model: str, seconds: float, priority: int, spin) -> float:
-    """Echo, then rci_driver, on one simulator; returns the ratio of their p99.9."""
+READS_STATE = "rci_driver, reads state"  # the same wave, declared as reading the state
+
+
+def one_load(load: str, model: str, seconds: float, priority: int, spin) -> tuple[float, float]:
+    """Echo, then rci_driver (the wave run a cycle ahead), then the same wave declared as
+    reading the state (computed after each state arrives), on one simulator; returns the
+    ratios of their p99.9 to the echo's."""
     with SimProcess(model, extra_args=("--motors-on", *SIM_ARGS)) as sim, \
             Robot(sim.address, sim.port, local_address=sim.client_address,
                   local_port=sim.client_port, model=model) as robot:
         echo = None
-        for name in ("baseline echo", "rci_driver"):
+        ratios = []
+        for name in ("baseline echo", "rci_driver", READS_STATE):
             sim.control.reset_counters()
             steal0 = host_steal_s()
             with pinned():
-                resp = (run_driver(robot, seconds, priority, spin) if echo is not None
-                        else run_baseline(robot, seconds, priority))
+                resp = (run_baseline(robot, seconds, priority) if echo is None
+                        else run_driver(robot, seconds, priority, spin, name == READS_STATE))
             fig = sim_figures(sim)
-            extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
-                     if echo is not None else "")
+            extra = ""
+            if echo is not None:
+                stats = robot.last_loop.stats
+                extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
+                         f", {stats.ahead / max(stats.count, 1) * 100:.1f} % of cycles ahead")
             p = report(load, name, resp, fig, host_steal_s() - steal0, echo, extra)
             if echo is None:
                 echo = p
-    return p / echo
+            else:
+                ratios.append(p / echo)
+    return ratios[0], ratios[1]
 
 
 def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=()) -> None:
@@ -257,16 +273,22 @@ def main() -> None:
           f"{f', clients pinned to CPU {args.cpu}' if args.cpu is not None else ''}, load "
           f"average {os.getloadavg()[0]:.2f}"
           f"{', simulator ' + ' '.join(SIM_ARGS) if SIM_ARGS else ''}")
-    ratios = {}
+    ratios, reading = {}, {}
     for load in loads:
         h = hog() if load == "hog" else None
         try:
-            ratios[load] = (two_arms(load, args.seconds, args.priority) if args.arms == 2 else
-                            one_load(load, args.model, args.seconds, args.priority, spin))
+            if args.arms == 2:
+                ratios[load] = two_arms(load, args.seconds, args.priority)
+            else:
+                ratios[load], reading[load] = one_load(load, args.model, args.seconds,
+                                                       args.priority, spin)
         finally:
             if h is not None:
                 h.kill()
                 h.wait()
+    if reading:
+        print("ratio p99.9 rci_driver (callback reads the state)/echo: "
+              + " ".join(f"{k} {v:.1f}" for k, v in reading.items()))
     print("ratio p99.9 rci_driver/echo: " + " ".join(f"{k} {v:.1f}" for k, v in ratios.items()))
 
 

@@ -73,6 +73,7 @@ class JointPosition(ControllerPlugin):
     controller_mode = wire.ControllerMode.JOINT_POSITION
     motion_mode = wire.StartMotionMode.JOINT_POSITION
     kind = OutputKind.JOINT
+    reads_state = False  # setpoints and dt only: run a cycle ahead (a setpoint waits <= 1 ms more)
     parameters = {
         "speed_factor": ParameterSpec(float, 0.5, SpeedFactor.MIN, SpeedFactor.MAX, "share of the "
                                       "model's velocity, acceleration and jerk limits used to "

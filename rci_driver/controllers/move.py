@@ -24,6 +24,7 @@ class MoveJoints(ControllerPlugin):
     motion_mode = wire.StartMotionMode.JOINT_POSITION
     kind = OutputKind.JOINT
     selectable = False
+    reads_state = False  # a trajectory in time: the loop runs it a cycle ahead
 
     def __init__(self, spec, params, setpoint) -> None:
         super().__init__(spec, params, setpoint)

@@ -69,19 +69,23 @@ def run_controller(robot, controller: Controller, config: LoopConfig | None = No
 
 
 def control(robot, callback: Callable, kind: OutputKind | None = None,
-            config: LoopConfig | None = None, priority: int = DEFAULT_PRIORITY) -> wire.RobotState:
+            config: LoopConfig | None = None, priority: int = DEFAULT_PRIORITY,
+            reads_state: bool = True) -> wire.RobotState:
     """The SDK's Control(callback): `callback(state, dt)` -> output or MotionFinished(output).
 
     The output kind follows the controller mode that start_move set (joint positions, a pose or
     a realtime.loop.CartesianTarget (pose, elbow angle), or torques) unless `kind` says
-    otherwise.
+    otherwise. reads_state=False: the callback's joint output depends on dt alone, not on the
+    state (a trajectory in time); the loop then calls it a cycle ahead, with the previous state,
+    and answers each state with only the send (Controller.reads_state).
     """
     if kind is None:
         mode = wire.ControllerMode(robot.read_state().controller_mode)
         kind = KIND_OF_CONTROLLER.get(mode)
         if kind is None:
             raise RciError(f"control(): the controller mode is {mode.name}; call start_move first")
-    return run_controller(robot, CallbackController(callback, kind), config, priority)
+    return run_controller(robot, CallbackController(callback, kind, reads_state=reads_state),
+                          config, priority)
 
 
 def move_j(robot, q_goal, speed_factor: float = 0.2, config: LoopConfig | None = None,
@@ -110,6 +114,7 @@ def move_l(robot, pose_goal, speed_factor: float = 0.2, psi: float | None = None
 class _StreamedJoints(Controller):
     name = "joint_streamer"
     kind = OutputKind.JOINT
+    reads_state = False  # targets and dt only: run a cycle ahead (a target waits <= 1 ms more)
 
     def __init__(self, target: OnlineJointTarget, streamer: JointStreamer) -> None:
         self.target = target

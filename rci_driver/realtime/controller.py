@@ -52,10 +52,17 @@ class Controller:
 
     `update` returns joint positions (n), a 4x4 pose or a CartesianTarget, or joint torques (n),
     by `kind`; or MotionFinished(output) to end the motion.
+
+    `reads_state = False` declares that update's output depends on dt alone (a trajectory in
+    time), not on the state it is given. The loop then calls it one cycle ahead, right after
+    the previous send, with the previous state, and shapes its joint output then: once the
+    state arrives only the send is left. Lost states are made up by a second call with the
+    rest of dt (the calls' dts add up to the time between the states answered, as always).
     """
 
     name = "controller"
     kind = OutputKind.JOINT
+    reads_state = True
 
     def start(self, state: wire.RobotState) -> None:
         """Called once with the first state, before the first update."""
@@ -67,10 +74,12 @@ class Controller:
 class CallbackController(Controller):
     """A plain function `callback(state, dt) -> output` as a Controller."""
 
-    def __init__(self, callback: Callable, kind: OutputKind, name: str = "callback") -> None:
+    def __init__(self, callback: Callable, kind: OutputKind, name: str = "callback",
+                 reads_state: bool = True) -> None:
         self.callback = callback
         self.kind = kind
         self.name = name
+        self.reads_state = reads_state
 
     def update(self, state, dt):
         return self.callback(state, dt)

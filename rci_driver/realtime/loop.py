@@ -32,6 +32,12 @@ of the last cycles and the host's hook: snapshot, recording). Joint outputs in t
 through on Python floats and struct (no numpy call between arrival and send). While the next
 state is due the loop busy-polls (`LoopConfig.spin`) and warms that path (a dry run of the
 shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches.
+A controller that does not read the state (Controller.reads_state = False: a trajectory in time)
+runs a cycle ahead: right after a send it is asked for the next cycle's output and the shaper
+proposes that output's command (JointShaper.propose); the state's arrival then only adds the
+id and the measured pose and sends, and the shaper keeps the proposal (accept). Anything else
+(lost states in between, a hand-over, a proposal the steady pass could not make) falls back to
+the cycle above, with the controller asked once more for the rest of the time.
 At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
 fewer than there are, shared by every loop on the machine), yields on every poll of the spin to
 tasks of the same priority, and never spins past the state's deadline: a late state is waited
@@ -58,7 +64,7 @@ from rci_driver.realtime.controller import (
     MotionFinished,
     OutputKind,
 )
-from rci_driver.realtime.run_state import RunState
+from rci_driver.realtime.run_state import Raised, RunState
 from rci_driver.realtime.stats import CycleLog, CycleStats
 from rci_driver.scheduling import SpinClaim, at_realtime_priority
 from rci_driver.shaping import (
@@ -115,6 +121,7 @@ class RealtimeLoop:
                                  self._cmd_mv)
         self._log = self._history.add  # the state and command of this cycle, into the log
         self._scratch = bytearray(wire.COMMAND_SIZE)  # _warm(): packed, never sent
+        self._ahead_mv = memoryview(bytearray(wire.COMMAND_SIZE))  # the command run ahead
         self._warm_n = np.zeros(self.packing.n)
         c_at, s_at = wire.COMMAND_DTYPE.fields, wire.STATE_DTYPE.fields
         pose = slice(c_at["toolTobase_pos_c"][1], c_at["toolTobase_pos_c"][1] + 128)
@@ -277,21 +284,39 @@ class RealtimeLoop:
     _warm_q = None
 
     def _run(self, controller: Controller) -> wire.RobotState:
-        """The cycles, each in the steps receive, decide, shape, fill, send, account."""
+        """The cycles, each in the steps receive, decide, shape, fill, send, account; a
+        controller that does not read the state is run and shaped a cycle ahead (ahead), so
+        that its cycle after decide is only the send."""
         m = self._begin(controller)
-        receive, decide, shape, fill, account = (
-            self._receive_next, self._decide, self._shape_output, self._fill, self._account)
+        receive, decide, shape, fill, account, ahead = (
+            self._receive_next, self._decide, self._shape_output, self._fill, self._account,
+            self._run_ahead)
         send, command = self.udp.send_command, self._cmd_mv
         shaper = m.shaper
+        pack_id, pose_c, pose_m = self._pack_id, self._pose_c, self._pose_m
+        state_mv, early, stats = self._state_mv, self._ahead_mv, self.stats
         while True:
             if not receive(m) or not decide(m):
                 continue
-            shaped = shape(m)
-            fill(m.kind, shaped, m.psi, m.mid)
-            send(command)
+            shaped = m.ready
+            if shaped is not None and m.steps == 1 and shaper.proposal is shaped:
+                pack_id(early, 0, m.mid)  # its joints were packed after the last send
+                early[pose_c] = state_mv[pose_m]
+                send(early)
+                shaper.accept()
+                command[:] = early  # the command record is the one sent
+                m.target, m.ahead, m.ready = m.ahead, None, None
+                stats.ahead += 1
+            else:
+                shaped = shape(m)
+                fill(m.kind, shaped, m.psi, m.mid)
+                send(command)
             account(m, shaped)
-            if m.finishing and shaper.at_rest():
-                break
+            if m.finishing:
+                if shaper.at_rest():
+                    break
+            elif m.ahead_ok and not self.stop_requested:
+                ahead(m)
         if m.failed is not None:
             raise ControlError([], self.recent(), message=self.stats.last_fault) from m.failed
         return self._view
@@ -304,11 +329,15 @@ class RealtimeLoop:
         kind = controller.kind
         shaper = self._shaper = self._make_shaper(kind)
         self._cmd[...] = 0
+        self._ahead_mv[:] = self._cmd_mv
         self.controller = controller
         controller.start(self._view)
+        m = RunState(controller, shaper, self.config, self.spec.cycle_time, self.spinning,
+                     self.packs_joints_by_struct, int(self._state["message_id"]))
+        if m.ahead_ok:
+            self._run_ahead(m)  # the first cycle's output, too
         self._drain()  # states that queued while start() ran are stale: answer fresh ones
-        return RunState(controller, shaper, self.config, self.spec.cycle_time, self.spinning,
-                        self.packs_joints_by_struct, int(self._state["message_id"]))
+        return m
 
     def _receive_next(self, m: RunState) -> bool:
         """Wait for the next state (busy-polling from shortly before it is due); False when
@@ -358,6 +387,7 @@ class RealtimeLoop:
         if self._next is not None:
             m.controller, self._next = self._next, None
             self.controller = m.controller
+            m.ahead_for(m.controller)  # what the last one computed ahead is not this one's
             m.controller.start(self._view)
         return True
 
@@ -374,6 +404,7 @@ class RealtimeLoop:
         finishing the way to rest. A controller fault is held (and, by policy, finishes)."""
         steps = m.steps
         m.psi = None
+        m.ready = None
         if m.finishing or self.stop_requested:
             m.finishing = True
             if m.failed or self.stop_requested or m.kind is OutputKind.TORQUE:
@@ -381,7 +412,9 @@ class RealtimeLoop:
             return m.shaper.shape(m.target, steps)
         controller = m.controller
         try:
-            out = controller.update(self._view, steps * m.cycle)
+            now = m.ahead is None  # else the controller ran ahead (timed then)
+            out = (controller.update(self._view, steps * m.cycle) if now
+                   else self._ahead_output(m, steps))
             if isinstance(out, MotionFinished):
                 out = out.output
                 m.finishing = True
@@ -390,11 +423,12 @@ class RealtimeLoop:
                     raise TypeError("a Cartesian output is a 4x4 pose or CartesianTarget(pose, "
                                     f"elbow), not a {type(out).__name__}")
                 out, m.psi = out
-            took = time.perf_counter_ns() - m.t_state
-            if took > m.late_budget_ns:
-                self._late(m, took)
-            elif m.late_run:
-                m.late_run = m.late_ns = 0
+            if now:
+                took = time.perf_counter_ns() - m.t_state
+                if took > m.late_budget_ns:
+                    self._late(m, took)
+                elif m.late_run:
+                    m.late_run = m.late_ns = 0
             shaped = m.shape(out, steps)
             m.target = out
             return shaped
@@ -403,6 +437,39 @@ class RealtimeLoop:
             return self._hold_fault(m, e, f"{controller.name}: {e}")
         except Exception as e:  # noqa: BLE001 - a controller fault must not reach the robot
             return self._hold_fault(m, e, f"{controller.name} raised {type(e).__name__}: {e}")
+
+    def _ahead_output(self, m: RunState, steps: int):
+        """The output the controller gave a cycle ahead, when it was not sent as proposed:
+        `steps` - 1 more cycles of it after lost states (its dts add up to the time between
+        the states), or what it raised."""
+        out, m.ahead = m.ahead, None
+        if type(out) is Raised:
+            raise out.error
+        if steps > 1 and not isinstance(out, MotionFinished):
+            out = m.controller.update(self._view, (steps - 1) * m.cycle)
+        return out
+
+    def _run_ahead(self, m: RunState) -> None:
+        """Right after a send: the controller's output for the next cycle (it does not read
+        the state), shaped as the shaper's proposal and packed into the command, so that the
+        next cycle only adds its id and sends. A fault is kept for that cycle to handle."""
+        perf = time.perf_counter_ns
+        t0 = perf()
+        try:
+            out = m.controller.update(self._view, m.cycle)
+            took = perf() - t0
+            if took > m.late_budget_ns:
+                self._late(m, took)
+            elif m.late_run:
+                m.late_run = m.late_ns = 0
+        except Exception as e:  # noqa: BLE001 - handled in the cycle it was for
+            m.ahead = Raised(e)
+            return
+        m.ahead = out
+        if not isinstance(out, MotionFinished):
+            ready = m.ready = m.shaper.propose(out)
+            if ready is not None:
+                self._pack_q(self._ahead_mv, self._q_at, *ready)
 
     def _late(self, m: RunState, took: int) -> None:
         """Count a controller that overran its budget; raise when it keeps doing so."""

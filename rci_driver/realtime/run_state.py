@@ -16,7 +16,8 @@ class RunState:
 
     __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
                  "lost_ns", "late_budget_ns", "behind_ns", "t_state", "last_id", "mid", "steps",
-                 "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed")
+                 "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed",
+                 "ahead_ok", "ahead", "ready")
 
     def __init__(self, controller: Controller, shaper, cfg: LoopConfig, cycle: float,
                  spinning: bool, joints_by_struct: bool, last_id: int) -> None:
@@ -44,3 +45,22 @@ class RunState:
         self.late_ns = 0  # time spent in the present run of late cycles
         self.target = None  # the last output the shaper accepted (a finished motion settles on it)
         self.failed: BaseException | None = None
+        self.ahead_ok = False  # the controller runs a cycle ahead (set by ahead_for)
+        self.ahead = None  # its output for the next cycle (or Raised), computed after the send
+        self.ready: list[float] | None = None  # that output shaped (the shaper's proposal)
+        self.ahead_for(controller)
+
+    def ahead_for(self, controller: Controller) -> None:
+        """Whether `controller` (now the running one) runs a cycle ahead: a joint controller
+        that does not read the state (Controller.reads_state), on the struct-packed path."""
+        self.ahead_ok = self.joint_fast and not getattr(controller, "reads_state", True)
+        self.ahead = self.ready = None
+
+
+class Raised:
+    """What a controller raised while it ran ahead: raised again in the cycle it was for."""
+
+    __slots__ = ("error",)
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error

@@ -21,6 +21,7 @@ class CycleStats:
         self.refused = 0  # outputs the shaper refused (NaN, wrong length)
         self.stale = 0  # states older than one already answered (duplicated/reordered), skipped
         self.skipped = 0  # queued states passed over for a newer one (the loop was behind)
+        self.ahead = 0  # cycles answered with an output computed a cycle ahead (reads_state)
         self.last_fault = ""  # what the controller did wrong last (not written per cycle)
 
     def add(self, ns: int) -> None:
@@ -43,7 +44,7 @@ class CycleStats:
         return {"cycles": self.count, "resends": self.resends,
                 "controller_errors": self.controller_errors, "late": self.late,
                 "refused": self.refused, "stale": self.stale, "skipped": self.skipped,
-                "last_fault": self.last_fault,
+                "ahead": self.ahead, "last_fault": self.last_fault,
                 "response": self.percentiles()}
 
 

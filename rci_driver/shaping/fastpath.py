@@ -45,6 +45,7 @@ class PassStream:
         self._spare = [0.0] * n  # the next command's list (the oldest row, recycled)
         self._dry = [0.0] * n  # warm(): computed, never kept
         self.last_x: list[float] | None = None  # the last target (before clamp and filter)
+        self._x: list[float] | None = None  # propose()'s target, for accept()
 
     def start(self, xh: np.ndarray) -> None:
         self.rows = xh.tolist()
@@ -54,13 +55,21 @@ class PassStream:
         """The next command if the target passes unchanged; None (nothing changed) if not.
         The list returned is the shaper's own (valid until the 4th next step). commit=False:
         the same work without keeping anything (warm(): the code and data made hot)."""
+        c = self.propose(q_target, commit)
+        if c is not None and commit:
+            self.accept()
+        return c
+
+    def propose(self, q_target, keep: bool = True) -> list[float] | None:
+        """step() without its last part: the command is computed (into the list accept() keeps;
+        keep=False: a scratch list) but the history does not move on until accept()."""
         if isinstance(q_target, np.ndarray):
             if q_target.shape != (self.n,):
                 return None
             x = q_target.tolist()  # a list of our own
         elif isinstance(q_target, (list, tuple)) and len(q_target) == self.n:
             x = q_target
-            if commit:
+            if keep:
                 x = list(x)  # kept as the filter's last input: the caller may change theirs
         else:
             return None
@@ -72,7 +81,7 @@ class PassStream:
             return None
         rows, gain = self.rows, self.gain
         p3, p2, p1 = rows[1], rows[2], rows[3]
-        c = self._spare if commit else self._dry
+        c = self._spare if keep else self._dry
         i = 0
         for xi, q1, q2, q3, (lo, hi, lv, lvc, la, lj, k, lvr, mid, inear) in zip(
                 x, p1, p2, p3, self.limits):
@@ -93,11 +102,16 @@ class PassStream:
                     and -lj <= e - d1 + q2 - q3 <= lj and vc + e * e * k <= lvr
                     and abs(xi - mid) * inear <= 1.0):
                 return None
-        if commit:
-            self._spare = rows[0]
-            rows[0], rows[1], rows[2], rows[3] = p3, p2, p1, c
-            self.last_x = x
+        if keep:
+            self._x = x
         return c
+
+    def accept(self) -> None:
+        """Keep the command of the last propose(keep=True) as sent: the history moves on."""
+        rows, c = self.rows, self._spare
+        self._spare = rows[0]
+        rows[0], rows[1], rows[2], rows[3] = rows[1], rows[2], rows[3], c
+        self.last_x = self._x
 
     def flush(self, s: JointShaper) -> None:
         """Write the lists back into the shaper's arrays (the state the general path expects

@@ -47,11 +47,13 @@ class JointShaper(ShapingMachine):
         self._tmp = np.zeros(n)
         self._out = np.zeros(n)
         self._fast = PassStream(self)
+        self.proposal: list[float] | None = None  # propose()'s command, until accepted or void
 
     def reset(self, q) -> None:
         """Seed with the measured position: at rest there, target there, filter there."""
         q = as_vector(q, self._n, "q", ShapingError)
         self._fast.rows = None
+        self.proposal = None
         self._hist[:] = q
         self._xh[:] = q
         self._xf[:] = q
@@ -60,6 +62,7 @@ class JointShaper(ShapingMachine):
         self._restart()
 
     def _flush(self) -> None:
+        self.proposal = None
         if self._fast.rows is not None:
             self._fast.flush(self)
 
@@ -108,9 +111,34 @@ class JointShaper(ShapingMachine):
         if fast.rows is not None:
             fast.step(fast.rows[3], commit=False)
 
+    def propose(self, q_target) -> list[float] | None:
+        """The next cycle's command for q_target, computed now and kept only by accept(): the
+        real-time loop shapes a controller's output that does not depend on the state before
+        that state arrives, and keeps it once the state is answered with it one cycle on. Only
+        in the steady pass (None otherwise: shape() it when the state is there). Anything else
+        done to the shaper in between voids the proposal (`proposal` is then None)."""
+        self.proposal = None
+        if self._steady():
+            fast = self._fast
+            if fast.rows is None:
+                fast.start(self._xh)
+            self.proposal = fast.propose(q_target)
+        return self.proposal
+
+    def accept(self) -> None:
+        """The proposal was sent: keep it, as shape() would have."""
+        self.proposal = None
+        self._fast.accept()
+        self._synced += 1
+        self._irregular += 1
+
+    def _steady(self) -> bool:
+        return self._mode == PASS and self._synced >= 3 and self._k1 == 1 and self._k2 == 1 \
+            and FAST_PASS and self._ready
+
     def _fast_step(self, q_target, cycles: int) -> list[float] | None:
-        if cycles == 1 and self._mode == PASS and self._synced >= 3 and self._k1 == 1 \
-                and self._k2 == 1 and FAST_PASS and self._ready:
+        self.proposal = None
+        if cycles == 1 and self._steady():
             fast = self._fast
             if fast.rows is None:
                 fast.start(self._xh)

@@ -265,6 +265,28 @@ def test_short_loss_burst_is_survived(sim, robot):
     assert errors(sim) == []
 
 
+def test_a_callback_that_reads_no_state_runs_ahead_through_stalls(sim, robot):
+    """control(reads_state=False): each output is computed and shaped a cycle ahead. Through
+    the stream's stalls (lost states) the time is made up by a second call, so the arm follows
+    the trajectory in time and ends where it does, with no reflex, under both policies."""
+    q0 = robot.read_state().q.copy()
+    amp = np.linspace(0.05, 0.15, robot.spec.n)
+    clock = [0.0]
+
+    def wave(state, dt):  # 1 s from q0 to q0 + 2 amp, rest to rest in velocity
+        clock[0] += dt
+        q = q0 + amp * (1 - math.cos(math.pi * min(clock[0], 1.0)))
+        return MotionFinished(q) if clock[0] >= 1.0 else q
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, wave, priority=PRIO, reads_state=False)
+    stats = robot.last_loop.stats
+    assert errors(sim) == []
+    assert stats.ahead >= 0.8 * stats.count, stats.summary()
+    assert stats.resends >= 2  # the stalls happened during the motion
+    wait_settled(robot, q0 + 2 * amp, 2e-3)
+
+
 def test_move_l_straight_line(sim, robot):
     model = RobotModel(robot.spec)
     s = robot.read_state()

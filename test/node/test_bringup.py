@@ -113,6 +113,9 @@ def wait_until(predicate, timeout: float, what: str, procs=()):
 
 
 def latest(node, msg_type, topic, qos=10):
+    """The messages on `topic` as they come, and the subscription: destroy it once read. The
+    client's executor would otherwise go on taking every message (the two-arm test's /tf and
+    joint_states at their full rates, while the links it measures share the same two cores)."""
     box: list = []
     sub = node.create_subscription(msg_type, topic, box.append, qos)
     return box, sub
@@ -120,13 +123,19 @@ def latest(node, msg_type, topic, qos=10):
 
 def controller_running(node, ns: str, procs) -> None:
     box, sub = latest(node, ControllerState, f"{ns}/controller_state")
-    wait_until(lambda: any(m.name == "joint_trajectory" and m.status == "running" for m in box),
-               30.0, f"{ns}: joint_trajectory running", procs)
+    try:
+        wait_until(lambda: any(m.name == "joint_trajectory" and m.status == "running"
+                               for m in box), 30.0, f"{ns}: joint_trajectory running", procs)
+    finally:
+        node.destroy_subscription(sub)
 
 
 def joint_positions(node, topic: str, procs) -> tuple[list[str], np.ndarray]:
     box, sub = latest(node, JointState, topic)
-    m = wait_until(lambda: box[-1] if box else None, 20.0, topic, procs)
+    try:
+        m = wait_until(lambda: box[-1] if box else None, 20.0, topic, procs)
+    finally:
+        node.destroy_subscription(sub)
     return list(m.name), np.array(m.position)
 
 
@@ -215,6 +224,8 @@ def test_two_arms_at_once(client):
                    and any(f.startswith("right_") for f in frames()), 10.0, "tf of both", procs)
         left_f = {f for f in frames() if f.startswith("left_")}
         right_f = {f for f in frames() if f.startswith("right_")}
+        client.destroy_subscription(sub)
+        client.destroy_subscription(sub_s)
         assert left_f and right_f and not (left_f & right_f)
         assert frames() == left_f | right_f, frames() - left_f - right_f
         # names: each arm's under its namespace, the same relative names, no overlap

@@ -302,6 +302,121 @@ def test_torque_output_fills_tau_c_only():
     assert not link.sent[-1]["tau_c"].any()  # a torque motion ends at zero torque
 
 
+# -- a controller that does not read the state: run a cycle ahead -------------------------------
+
+
+def wave(reads_state: bool, fail_at: int | None = None, finish_at: float | None = None):
+    """A trajectory in time (its output depends on dt alone); `.seen` keeps the message_id of
+    the state each update was given. It raises on update `fail_at`, and ends at `finish_at` s."""
+    clock, seen = [0.0], []
+    amp = np.linspace(0.05, 0.15, SPEC.n)
+
+    def update(state, dt):
+        seen.append(int(state.message_id))
+        if fail_at is not None and len(seen) == fail_at:
+            raise RuntimeError("boom ahead")
+        clock[0] += dt
+        q = Q0 + amp * (1 - np.cos(2 * np.pi * 0.5 * clock[0]))
+        return MotionFinished(q) if finish_at is not None and clock[0] >= finish_at else q
+
+    c = CallbackController(update, OutputKind.JOINT, name="wave", reads_state=reads_state)
+    c.seen = seen
+    return c
+
+
+def lost_at(k: int, n: int = 2):
+    def edit(state, handed):
+        if handed == k:
+            state["message_id"] += n  # n states lost on the way
+
+    return edit
+
+
+def sent_q(link: FakeLink) -> np.ndarray:
+    return np.array([PACKING.unpack(c["q_c"]) for c in link.sent])
+
+
+@pytest.mark.parametrize("script", [{}, {"timeouts": {20, 21}}, {"edit": lost_at(30)},
+                                    {"edit": lost_at(30, 1), "timeouts": {50}}],
+                         ids=["steady", "no state twice", "two lost", "lost and no state"])
+def test_a_controller_that_reads_no_state_runs_ahead_and_sends_the_same(script):
+    links, waves, loops = {}, {}, {}
+    for reads in (True, False):
+        links[reads], waves[reads] = FakeLink(states=80, **script), wave(reads)
+        loops[reads] = make(links[reads])
+        with pytest.raises(ScriptEnded):
+            loops[reads].run(waves[reads])
+    now, ahead = links[True], links[False]
+    assert ahead.answered == now.answered
+    assert [int(c["message_id"]) for c in ahead.sent] == now.answered
+    assert np.abs(sent_q(ahead) - sent_q(now)).max() < 1e-12  # dts add up to the same time
+    assert np.ptp(sent_q(now), axis=0).min() > 1e-3  # it moved
+    # run ahead, each output is computed with the state before the one it answers: the first
+    # with the state the motion starts after, the last after the last send
+    assert waves[True].seen == now.answered
+    assert waves[False].seen[0] == now.answered[0] - 1
+    assert waves[False].seen[-1] == now.answered[-1]
+    assert loops[False].stats.ahead >= len(now.sent) - 8 and loops[True].stats.ahead == 0
+
+
+def test_a_controller_that_raises_ahead_stops_the_loop_in_the_cycle_it_was_for():
+    link = FakeLink()
+    loop = make(link)
+    with pytest.raises(ControlError, match="raised RuntimeError: boom ahead") as err:
+        loop.run(wave(False, fail_at=10))
+    assert isinstance(err.value.__cause__, RuntimeError)
+    assert loop.stats.controller_errors == 1
+    q = sent_q(link)
+    assert len(q) > 10  # the cycle it was for was answered (held), then brought to rest
+    assert np.abs(q[-1] - q[-2]).max() < 1e-12
+
+
+def test_a_motion_finished_ahead_ends_on_its_output():
+    link = FakeLink(states=2000)
+    loop = make(link)
+    c = wave(False, finish_at=0.2)
+    state = loop.run(c)
+    expected = Q0 + np.linspace(0.05, 0.15, SPEC.n) * (1 - np.cos(2 * np.pi * 0.5 * 0.2))
+    assert np.allclose(sent_q(link)[-1], expected, atol=1e-9)
+    assert len(c.seen) == 200  # not called again once it finished
+    assert state.message_id == link.state["message_id"]
+
+
+def test_a_controller_slow_ahead_counts_as_late_and_then_as_a_fault():
+    import time
+
+    link = FakeLink()
+    loop = make(link)
+    loop.config.late_budget = 0.0005
+    loop.config.late_time_limit = 1.0
+
+    def slow(state, dt):
+        time.sleep(0.001)
+        return Q0
+
+    with pytest.raises(ControlError, match="took longer than 0.5 ms in 20 cycles"):
+        loop.run(CallbackController(slow, OutputKind.JOINT, name="slow", reads_state=False))
+    assert loop.stats.late == 20
+
+
+def test_replace_discards_what_the_last_controller_computed_ahead():
+    link = FakeLink()
+    loop = make(link)
+    first, second = wave(False), joint_controller(finish_after=3)
+    loop.on_cycle = lambda sent: loop.stats.count == 30 and loop.replace(second)
+    loop.run(first)
+    assert loop.controller is second and len(second.calls) == 3
+    assert len(first.seen) == 31  # its output for cycle 31 was computed ahead, and not sent
+
+    alone = FakeLink(states=40)  # the wave on its own: what it would have sent
+    with pytest.raises(ScriptEnded):
+        make(alone).run(wave(False))
+    q, ref = sent_q(link), sent_q(alone)
+    assert np.abs(q[:30] - ref[:30]).max() < 1e-12
+    assert np.abs(q[30] - ref[30]).max() > 1e-7  # the second's first command instead
+    assert np.allclose(q[-1], Q0)
+
+
 # -- hand-over and the host's view --------------------------------------------------------------
 
 

@@ -626,6 +626,47 @@ def test_fast_pass_decides_as_the_numpy_path(segments, model, cutoff, seed):
         fast.shape(bad)
 
 
+@pytest.mark.parametrize("model", MODELS)
+def test_a_proposal_accepted_is_what_shape_sends_and_anything_between_voids_it(model):
+    """The loop shapes a cycle ahead with propose() and keeps it with accept() once it is
+    sent; a shaper used so must send exactly what shape() sends. Whatever else is done to the
+    shaper between the two (a shape, a hold, a reader) voids the proposal: accepting a stale
+    one would record a command that was not sent."""
+    spec = load_spec(model)
+    ahead, now = JointShaper(spec), JointShaper(spec)
+    rng = np.random.default_rng(7)
+    q0 = (spec.q_min + spec.q_max) / 2
+    ahead.reset(q0)
+    now.reset(q0)
+    targets = smooth_stream(now, q0, 801, 0.5)
+    targets[150:] += 0.02  # a jump in the stream: chase, merge, then the steady pass again
+    accepted = voided = 0
+    for k, x in enumerate(targets[:-1]):
+        b = now.shape(x).copy()
+        p = ahead.propose(x)
+        if p is not None and rng.random() < 0.1:  # something else comes first
+            reader = ("position", "velocity", "acceleration")[rng.integers(3)]
+            getattr(ahead, reader)
+            assert ahead.proposal is None
+            voided += 1
+            p = None
+        if p is None:
+            a = ahead.shape(x).copy()
+        else:
+            assert ahead.proposal is p
+            a = np.array(p)
+            ahead.accept()
+            assert ahead.proposal is None
+            accepted += 1
+        np.testing.assert_array_equal(a, b, err_msg=f"cycle {k}")
+        assert ahead.mode == now.mode
+    assert accepted > 250 and voided > 20
+    assert ahead.propose(targets[-1]) is not None
+    ahead.hold()
+    assert ahead.proposal is None
+    assert ahead.propose(np.full(spec.n, np.nan)) is None  # the general path names it
+
+
 def test_a_smooth_stream_runs_on_the_fast_pass():
     spec = load_spec("xMatePro7")
     sh = JointShaper(spec)
