@@ -151,6 +151,47 @@ class SpinClaim:
             os.close(fd)  # closing the only descriptor drops the lock
 
 
+SPIN_PRIORITY = 1  # the real-time priority a loop busy-waits at (SpinPriority)
+
+
+class SpinPriority:
+    """The loop's priority while it busy-waits: the lowest real-time one, its own again once
+    its state has arrived. The kernel puts a woken real-time task on another core only where a
+    task of lower priority runs; a loop spinning at the priority of the others would keep a
+    loop whose state just arrived waiting behind whatever runs on its own core (a simulator's
+    physics, on a two-core machine), while the spin still keeps every normal task off its
+    core."""
+
+    __slots__ = ("low", "_policy", "_work", "_spin")
+
+    def __init__(self) -> None:
+        self._policy = os.sched_getscheduler(0)
+        work = os.sched_getparam(0).sched_priority
+        self._work = os.sched_param(work)
+        self._spin = os.sched_param(SPIN_PRIORITY) if work > SPIN_PRIORITY else None
+        self.low = False
+
+    def lower(self) -> None:
+        """At the start of a spin (a syscall, about a microsecond: before the state, not after)."""
+        if not self.low and self._spin is not None:
+            try:
+                os.sched_setscheduler(0, self._policy, self._spin)
+            except OSError:
+                return
+            self.low = True
+
+    def restore(self) -> None:
+        """Once the state is there: the loop's own priority for the cycle's work and its sleep
+        (a microsecond more in the response, so that nothing of lower priority than the loop's
+        own can delay the send)."""
+        if self.low:
+            self.low = False
+            try:
+                os.sched_setscheduler(0, self._policy, self._work)
+            except OSError:
+                pass
+
+
 def host_steal_s() -> float:
     """Time the hypervisor ran something else while this VM wanted a CPU (/proc/stat steal):
     what benchmarks and timing-sensitive tests report, or discount, as the host's."""

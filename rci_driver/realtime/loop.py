@@ -39,10 +39,11 @@ id and the measured pose and sends, and the shaper keeps the proposal (accept). 
 (lost states in between, a hand-over, a proposal the steady pass could not make) falls back to
 the cycle above, with the controller asked once more for the rest of the time.
 At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
-fewer than there are, shared by every loop on the machine), yields on every poll of the spin to
-tasks of the same priority, and never spins past the state's deadline: a late state is waited
-for asleep. Nothing here logs, locks or allocates per cycle beyond small numpy temporaries in
-the non-steady shaping paths.
+fewer than there are, shared by every loop on the machine), at the lowest real-time priority
+until its state arrives (SpinPriority: a loop woken on the other core may take this one's),
+yields on every poll of the spin to tasks of the same priority, and never spins past the
+state's deadline: a late state is waited for asleep. Nothing here logs, locks or allocates per cycle
+beyond small numpy temporaries in the non-steady shaping paths.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from rci_driver.realtime.controller import (
 )
 from rci_driver.realtime.run_state import Raised, RunState
 from rci_driver.realtime.stats import CycleLog, CycleStats
-from rci_driver.scheduling import SpinClaim, at_realtime_priority
+from rci_driver.scheduling import SpinClaim, SpinPriority, at_realtime_priority
 from rci_driver.shaping import (
     CartesianShaper,
     JointShaper,
@@ -215,7 +216,10 @@ class RealtimeLoop:
 
     def _warm(self) -> None:
         """Touch what the next cycle uses (header probe, shaper's steady pass, packing) without
-        changing anything: run in the spin just before a state is due."""
+        changing anything: run in the spin just before a state is due (which it starts at the
+        lowest real-time priority: scheduling.SpinPriority)."""
+        if self._spin_priority is not None:
+            self._spin_priority.lower()
         probe = self._probe
         probe.has_errors()
         mid = probe.message_id()
@@ -272,14 +276,19 @@ class RealtimeLoop:
         self._polite = at_realtime_priority()
         claim = SpinClaim() if self._polite and self.config.spin > 0 else None
         self.spinning = self.config.spin > 0 and (claim is None or claim.granted)
+        self._spin_priority = SpinPriority() if claim is not None and claim.granted else None
         try:
             return self._run(controller)
         finally:
+            if self._spin_priority is not None:
+                self._spin_priority.restore()
+                self._spin_priority = None
             self._shaper = self._warm_q = None
             if claim is not None:
                 claim.release()
 
     _polite = False
+    _spin_priority: SpinPriority | None = None  # spinning at real-time priority (a spin slot)
     _shaper = None
     _warm_q = None
 
@@ -362,6 +371,9 @@ class RealtimeLoop:
             return False
         t_prev = m.t_state
         m.t_state = perf()
+        spin_priority = self._spin_priority
+        if spin_priority is not None and spin_priority.low:
+            spin_priority.restore()  # the cycle's work at the loop's own priority (in its time)
         if m.t_state - t_prev > m.behind_ns:  # woken late or a slow cycle: answer the newest
             self._catch_up()
         return True

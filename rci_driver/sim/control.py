@@ -108,6 +108,7 @@ class ControlHandler:
             "rebooting": r.rebooting,
             "armed": r.loss.armed,
             "consecutive_misses": r.loss.misses,
+            "recent_misses": list(r.loss.recent_misses),  # cycle numbers (see "cycle")
             "errors": wire.error_names(r.errors),
             "error_bits": [int(i) for i in np.flatnonzero(r.errors)],
             "last_error": r.last_error,

@@ -8,6 +8,8 @@ none comes: the vendor client sleeps a second after StartMove before it answers 
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from rci_driver.protocol import ErrorBit
@@ -29,6 +31,7 @@ class LossCounter:
         self.armed = False
         self.misses = 0  # consecutive missed cycles
         self.success_rate = 1.0
+        self.recent_misses: deque[int] = deque(maxlen=64)  # the cycles of the last misses
 
     def start(self, cycle: int) -> None:
         """StartMove in `cycle`: a new window, not armed yet."""
@@ -60,6 +63,7 @@ class LossCounter:
             return None
         c = self.counters
         self.misses += 1
+        self.recent_misses.append(cycle)
         c["missed_cycles"] += 1
         if self.misses > c["longest_miss_run"]:
             c["longest_miss_run"] = self.misses

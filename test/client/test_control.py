@@ -287,6 +287,27 @@ def test_a_callback_that_reads_no_state_runs_ahead_through_stalls(sim, robot):
     wait_settled(robot, q0 + 2 * amp, 2e-3)
 
 
+def test_a_spinning_loop_answers_at_its_own_priority(sim, robot):
+    """The loop busy-waits at the lowest real-time priority (scheduling.SpinPriority), but a
+    callback that reads the state runs, like the rest of the cycle, at the loop's own."""
+    import os
+
+    q0 = robot.read_state().q.copy()
+    seen = []
+
+    def hold(state, dt):
+        seen.append(os.sched_getparam(0).sched_priority)
+        return MotionFinished(q0) if len(seen) > 300 else q0
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, hold, priority=PRIO)
+    if robot.last_realtime is None or not robot.last_realtime.fifo:
+        pytest.skip("SCHED_FIFO is not granted here")
+    assert robot.last_loop.spinning, "no spin slot: another loop on this machine holds it"
+    assert set(seen) == {PRIO}
+    assert errors(sim) == []
+
+
 def test_move_l_straight_line(sim, robot):
     model = RobotModel(robot.spec)
     s = robot.read_state()

@@ -249,7 +249,7 @@ def test_two_arms_at_once(client):
             assert names == [f"{ns}_joint{i + 1}" for i in range(sim.control.status()["joints"])]
             goals[ns] = trajectory(names, q0[ns], 0 if ns == "left" else 1,
                                    0.2 if ns == "left" else -0.15, 2.0)
-        before = {ns: sim.control.status()["counters"] for ns, sim in
+        before = {ns: sim.control.status() for ns, sim in
                   (("left", left_sim), ("right", right_sim))}
         steal0 = host_steal_s()
         handles = {ns: send(client, f"/{ns}", g)[1] for ns, g in goals.items()}
@@ -263,14 +263,16 @@ def test_two_arms_at_once(client):
             want = q0[ns].copy()
             want[j] += d
             np.testing.assert_allclose(q, want, atol=2e-3)  # its own goal, not the other's
-            after, b = s["counters"], before[ns]
+            after, b = s["counters"], before[ns]["counters"]
             sent = after["states_sent"] - b["states_sent"]
             missed = after["missed_cycles"] - b["missed_cycles"]
             late = after["missed_while_late"] - b["missed_while_late"]
             assert sent > 1500 and not s["errors"]
             link = max(0, missed - late - stolen_ms)  # a ms stolen from the VM: a cycle at most
+            start = before[ns]["cycle"]
+            when = [c - start for c in s["recent_misses"] if c > start]
             print(f"{ns}: {sent} states, {missed} missed ({late} while the simulator was late, "
-                  f"host steal {stolen_ms} ms)")
+                  f"host steal {stolen_ms} ms) at {when} ms after the goals were sent")
             assert 1.0 - link / sent >= MIN_SUCCESS, (ns, missed, late, stolen_ms, sent)
             assert 1.0 - missed / sent >= MIN_RAW, (ns, missed, late, stolen_ms, sent)
     finally:
