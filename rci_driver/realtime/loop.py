@@ -65,7 +65,7 @@ from rci_driver.realtime.controller import (
     MotionFinished,
     OutputKind,
 )
-from rci_driver.realtime.run_state import Raised, RunState
+from rci_driver.realtime.run_state import NOTHING, Raised, RunState
 from rci_driver.realtime.stats import CycleLog, CycleStats
 from rci_driver.scheduling import SpinClaim, SpinPriority, at_realtime_priority
 from rci_driver.shaping import (
@@ -314,7 +314,7 @@ class RealtimeLoop:
                 send(early)
                 shaper.accept()
                 command[:] = early  # the command record is the one sent
-                m.target, m.ahead, m.ready = m.ahead, None, None
+                m.target, m.ahead, m.ready = m.ahead, NOTHING, None
                 stats.ahead += 1
             else:
                 shaped = shape(m)
@@ -424,7 +424,7 @@ class RealtimeLoop:
             return m.shaper.shape(m.target, steps)
         controller = m.controller
         try:
-            now = m.ahead is None  # else the controller ran ahead (timed then)
+            now = m.ahead is NOTHING  # else the controller ran ahead (timed then)
             out = (controller.update(self._view, steps * m.cycle) if now
                    else self._ahead_output(m, steps))
             if isinstance(out, MotionFinished):
@@ -454,7 +454,7 @@ class RealtimeLoop:
         """The output the controller gave a cycle ahead, when it was not sent as proposed:
         `steps` - 1 more cycles of it after lost states (its dts add up to the time between
         the states), or what it raised."""
-        out, m.ahead = m.ahead, None
+        out, m.ahead = m.ahead, NOTHING
         if type(out) is Raised:
             raise out.error
         if steps > 1 and not isinstance(out, MotionFinished):

@@ -46,7 +46,7 @@ class RunState:
         self.target = None  # the last output the shaper accepted (a finished motion settles on it)
         self.failed: BaseException | None = None
         self.ahead_ok = False  # the controller runs a cycle ahead (set by ahead_for)
-        self.ahead = None  # its output for the next cycle (or Raised), computed after the send
+        self.ahead = NOTHING  # its output for the next cycle (or Raised), computed after the send
         self.ready: list[float] | None = None  # that output shaped (the shaper's proposal)
         self.ahead_for(controller)
 
@@ -54,7 +54,10 @@ class RunState:
         """Whether `controller` (now the running one) runs a cycle ahead: a joint controller
         that does not read the state (Controller.reads_state), on the struct-packed path."""
         self.ahead_ok = self.joint_fast and not getattr(controller, "reads_state", True)
-        self.ahead = self.ready = None
+        self.ahead, self.ready = NOTHING, None
+
+
+NOTHING = object()  # RunState.ahead when nothing was computed ahead (None is an output too)
 
 
 class Raised:

@@ -371,6 +371,25 @@ def test_a_controller_that_raises_ahead_stops_the_loop_in_the_cycle_it_was_for()
     assert np.abs(q[-1] - q[-2]).max() < 1e-12
 
 
+def test_garbage_ahead_is_held_in_the_cycle_it_was_for_and_the_clock_is_not_run_twice():
+    link = FakeLink(states=60)
+    loop = make(link, on_controller_error=LoopPolicy.HOLD)
+    c = wave(False)
+    inner = c.callback
+
+    def gappy(state, dt):
+        q = inner(state, dt)
+        return None if len(c.seen) == 20 else q  # no output, once (None is what it returned)
+
+    c.callback = gappy
+    with pytest.raises(ScriptEnded):
+        loop.run(c)
+    assert loop.stats.controller_errors == 1 and "gappy" not in loop.stats.last_fault
+    assert "q_target" in loop.stats.last_fault
+    # one call per cycle answered, plus the one ahead after the last send: none made twice
+    assert len(c.seen) == len(link.sent) + 1
+
+
 def test_a_motion_finished_ahead_ends_on_its_output():
     link = FakeLink(states=2000)
     loop = make(link)
