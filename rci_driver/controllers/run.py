@@ -54,6 +54,10 @@ def run_controller(robot, controller: Controller, config: LoopConfig | None = No
     try:
         with gc_paused():
             final = loop.run(controller)
+        # no missed cycles before StopMove: the hold's thread is made at the loop's priority
+        # (a thread inherits it), since at normal priority a busy core delays it by ms
+        with HoldUntilStopped(robot.udp, loop.command_record):
+            robot.stop_move()
     except BaseException:
         try:
             robot.stop_move()
@@ -63,8 +67,6 @@ def run_controller(robot, controller: Controller, config: LoopConfig | None = No
     finally:
         if priority:
             make_normal()
-    with HoldUntilStopped(robot.udp, loop.command_record):  # no missed cycles before StopMove
-        robot.stop_move()
     return final
 
 

@@ -7,6 +7,7 @@ Tolerances stated here are the ones the README quotes: move_j ends within 2e-3 r
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -232,8 +233,11 @@ def test_a_slow_stop_move_trips_no_reflex(sim, robot, monkeypatch):
     """StopMove may take longer than the loss threshold (a busy host, a slow network): the arm is
     held until the controller has taken it, so no bit 19, and the next motion starts."""
     stop_move = robot.stop_move
+    hold_priority = []
 
     def slow_stop_move():
+        hold = [t for t in threading.enumerate() if t.name == "rci-hold"]
+        hold_priority.extend(os.sched_getparam(t.native_id).sched_priority for t in hold)
         time.sleep(1.5 * sim.loss_threshold * robot.spec.cycle_time)  # the scenario: a slow TCP
         stop_move()
 
@@ -244,6 +248,8 @@ def test_a_slow_stop_move_trips_no_reflex(sim, robot, monkeypatch):
     control.control(robot, lambda state, dt: MotionFinished(q0), priority=PRIO)
     assert errors(sim) == []
     assert sim.control.status()["counters"]["longest_miss_run"] < sim.loss_threshold
+    if robot.last_realtime is not None and robot.last_realtime.fifo:
+        assert hold_priority == [PRIO]  # the hold runs at the loop's priority, not behind others
     monkeypatch.undo()
     robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)  # refused after a reflex
     control.control(robot, lambda state, dt: MotionFinished(q0), priority=PRIO)
@@ -290,8 +296,6 @@ def test_a_callback_that_reads_no_state_runs_ahead_through_stalls(sim, robot):
 def test_a_spinning_loop_answers_at_its_own_priority(sim, robot):
     """The loop busy-waits at the lowest real-time priority (scheduling.SpinPriority), but a
     callback that reads the state runs, like the rest of the cycle, at the loop's own."""
-    import os
-
     q0 = robot.read_state().q.copy()
     seen = []
 
