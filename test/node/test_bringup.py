@@ -247,8 +247,10 @@ def test_two_arms_at_once(client):
         for ns, sim in (("left", left_sim), ("right", right_sim)):
             names, q0[ns] = joint_positions(client, f"/{ns}/joint_states", procs)
             assert names == [f"{ns}_joint{i + 1}" for i in range(sim.control.status()["joints"])]
+            # 4 s of motion (about 4500 states per arm), so that 99.9 % is a rate and not the
+            # 2 misses a 2 s motion allowed
             goals[ns] = trajectory(names, q0[ns], 0 if ns == "left" else 1,
-                                   0.2 if ns == "left" else -0.15, 2.0)
+                                   0.2 if ns == "left" else -0.15, 4.0)
         before = {ns: sim.control.status() for ns, sim in
                   (("left", left_sim), ("right", right_sim))}
         steal0 = host_steal_s()
