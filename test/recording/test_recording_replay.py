@@ -9,6 +9,7 @@ The duration check is the issue's ±5 % of the played span; timing statistics li
 from __future__ import annotations
 
 import json
+import select
 import signal
 import subprocess
 import sys
@@ -49,9 +50,9 @@ SUBSCRIBER = textwrap.dedent("""
     end = time.monotonic() + 0.3  # anything extra would show up here
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
+    print(json.dumps(got), flush=True)  # before the teardown: the parent does not wait for it
     node.destroy_node()
-    rclpy.shutdown()  # a clean end: the parent waits for the exit
-    print(json.dumps(got), flush=True)
+    rclpy.shutdown()
 """)
 
 
@@ -88,10 +89,16 @@ def run_replay(bag_path, expected: int, *args: str) -> list:
              "--wait-subscribers", "15", "--delay", "0.3", *args],
             capture_output=True, text=True, timeout=60)
         assert replay.returncode == 0, replay.stderr
-        out, _ = listener.communicate(timeout=40)
+        # the listener's one result line, once it has all or its 30 s are up; not its exit: a
+        # fresh-clone CI timed out in communicate() (40 s) with the replay done, and the
+        # listener's teardown (destroy_node, rclpy.shutdown) is the part nothing here needs
+        ready, _, _ = select.select([listener.stdout], [], [], 40.0)
+        assert ready, "the listener printed no result within 40 s of the replay's end"
+        out = listener.stdout.readline()
     finally:
         listener.kill()
-    return json.loads(out.strip().splitlines()[-1])
+        listener.wait(10)
+    return json.loads(out)
 
 
 def check_order_and_span(got: list, events: list, selected: list[int], rate: float) -> None:
