@@ -113,9 +113,9 @@ def wait_until(predicate, timeout: float, what: str, procs=()):
 
 
 def latest(node, msg_type, topic, qos=10):
-    """The messages on `topic` as they come, and the subscription: destroy it once read. The
-    client's executor would otherwise go on taking every message (the two-arm test's /tf and
-    joint_states at their full rates, while the links it measures share the same two cores)."""
+    """The messages on `topic` as they come, and the subscription. Not destroyed while the
+    client's executor spins in its thread: that raced the executor's wait set and killed its
+    thread (a fresh-clone CI timed out on /right/joint_states)."""
     box: list = []
     sub = node.create_subscription(msg_type, topic, box.append, qos)
     return box, sub
@@ -123,19 +123,13 @@ def latest(node, msg_type, topic, qos=10):
 
 def controller_running(node, ns: str, procs) -> None:
     box, sub = latest(node, ControllerState, f"{ns}/controller_state")
-    try:
-        wait_until(lambda: any(m.name == "joint_trajectory" and m.status == "running"
-                               for m in box), 30.0, f"{ns}: joint_trajectory running", procs)
-    finally:
-        node.destroy_subscription(sub)
+    wait_until(lambda: any(m.name == "joint_trajectory" and m.status == "running" for m in box),
+               30.0, f"{ns}: joint_trajectory running", procs)
 
 
 def joint_positions(node, topic: str, procs) -> tuple[list[str], np.ndarray]:
     box, sub = latest(node, JointState, topic)
-    try:
-        m = wait_until(lambda: box[-1] if box else None, 20.0, topic, procs)
-    finally:
-        node.destroy_subscription(sub)
+    m = wait_until(lambda: box[-1] if box else None, 20.0, topic, procs)
     return list(m.name), np.array(m.position)
 
 
@@ -224,8 +218,6 @@ def test_two_arms_at_once(client):
                    and any(f.startswith("right_") for f in frames()), 10.0, "tf of both", procs)
         left_f = {f for f in frames() if f.startswith("left_")}
         right_f = {f for f in frames() if f.startswith("right_")}
-        client.destroy_subscription(sub)
-        client.destroy_subscription(sub_s)
         assert left_f and right_f and not (left_f & right_f)
         assert frames() == left_f | right_f, frames() - left_f - right_f
         # names: each arm's under its namespace, the same relative names, no overlap
