@@ -436,11 +436,7 @@ class RealtimeLoop:
                                     f"elbow), not a {type(out).__name__}")
                 out, m.psi = out
             if now:
-                took = time.perf_counter_ns() - m.t_state
-                if took > m.late_budget_ns:
-                    self._late(m, took)
-                elif m.late_run:
-                    m.late_run = m.late_ns = 0
+                self._timed(m, time.perf_counter_ns() - m.t_state)
             shaped = m.shape(out, steps)
             m.target = out
             return shaped
@@ -469,11 +465,7 @@ class RealtimeLoop:
         t0 = perf()
         try:
             out = m.controller.update(self._view, m.cycle)
-            took = perf() - t0
-            if took > m.late_budget_ns:
-                self._late(m, took)
-            elif m.late_run:
-                m.late_run = m.late_ns = 0
+            self._timed(m, perf() - t0)
         except Exception as e:  # noqa: BLE001 - handled in the cycle it was for
             m.ahead = Raised(e)
             return
@@ -482,6 +474,13 @@ class RealtimeLoop:
             ready = m.ready = m.shaper.propose(out)
             if ready is not None:
                 self._pack_q(self._ahead_mv, self._q_at, *ready)
+
+    def _timed(self, m: RunState, took: int) -> None:
+        """One controller call took `took` ns: late beyond the budget, else the late run ends."""
+        if took > m.late_budget_ns:
+            self._late(m, took)
+        elif m.late_run:
+            m.late_run = m.late_ns = 0
 
     def _late(self, m: RunState, took: int) -> None:
         """Count a controller that overran its budget; raise when it keeps doing so."""

@@ -137,17 +137,14 @@ class JointShaper(ShapingMachine):
             and FAST_PASS and self._ready
 
     def _fast_step(self, q_target, cycles: int) -> list[float] | None:
-        self.proposal = None
-        if cycles == 1 and self._steady():
-            fast = self._fast
-            if fast.rows is None:
-                fast.start(self._xh)
-            c = fast.step(q_target)
-            if c is not None:
-                self._synced += 1
-                self._irregular += 1
-            return c
-        return None
+        """The steady pass now: propose and accept in one (None: nothing changed)."""
+        if cycles != 1:
+            self.proposal = None
+            return None
+        c = self.propose(q_target)
+        if c is not None:
+            self.accept()
+        return c
 
     def _general(self, q_target, cycles: int) -> np.ndarray:
         self._check_ready("shape")
