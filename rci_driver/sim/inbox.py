@@ -33,6 +33,10 @@ class CommandInbox:
         # included) and for the next (the carry), not yet run
         self._samples = 0
         self._carry_samples = 0
+        # the commands decoded for this cycle, whatever became of them, and for the next (the
+        # carry): a missed cycle with none is one the client sent nothing for
+        self.arrived = 0
+        self._carry_arrived = 0
         # this cycle's candidate (decode into _incoming, swap when better)
         self._incoming = wire.new_command()
         self.candidate = wire.new_command()
@@ -61,12 +65,18 @@ class CommandInbox:
         self.open = False
         self.has_candidate = self._has_carry = False
         self._samples = self._carry_samples = 0
+        self.arrived = self._carry_arrived = 0
 
     def offer(self, data, late: bool = False) -> None:
         """A datagram arrived: keep it if it is the best command for its cycle. `late`: it
         arrived after this cycle's deadline (the loop woke late), so it belongs to the next."""
         c = self.counters
         c["commands_received"] += 1
+        if self.open:
+            if late:
+                self._carry_arrived += 1
+            else:
+                self.arrived += 1
         if self.arrival and self.open and self.executed == 0 \
                 and len(data) == wire.COMMAND_SIZE \
                 and int.from_bytes(data[:8], "big") < self.last_sent_id:
@@ -201,4 +211,6 @@ class CommandInbox:
             self.has_candidate = self._has_carry = False
         self._samples = self._carry_samples if self.has_candidate else 0
         self._carry_samples = 0
+        self.arrived = self._carry_arrived
+        self._carry_arrived = 0
 

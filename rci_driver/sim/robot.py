@@ -38,6 +38,11 @@ from rci_driver.sim.report import StateReport
 from rci_driver.spec import RobotSpec, load_spec
 
 C = ControllerMode
+# the missed cycles by cause, each in the first that applies: the simulator itself woke late
+# (this cycle or the one before: the client's answers then straddle its deadlines), which a
+# controller that is never late would not have; no command arrived for the cycle (the client sent
+# none in time); the commands that arrived could not run (stale, copies, future ids, malformed)
+MISS_CAUSES = ("missed_while_late", "missed_silent", "missed_unusable")
 COUNTERS = (
     "states_sent", "states_paused", "commands_received", "commands_executed", "stale_commands",
     "duplicate_commands", "future_commands", "idle_commands", "malformed_udp",
@@ -47,10 +52,7 @@ COUNTERS = (
     # executed commands repeating the previous one's id, commands passed over for a newer
     # arrival in the same cycle
     "stale_at_start", "resends_executed", "superseded",
-    # missed cycles in which the simulator itself woke late (this cycle or the one before: the
-    # client's answers then straddle its deadlines), which a controller that is never late
-    # would not have
-    "missed_while_late",
+    *MISS_CAUSES,
 )
 DI_COUNT = len(wire.DigitalInput)
 DO_COUNT = len(wire.DigitalOutput)
@@ -153,9 +155,9 @@ class SimRobot:
             if self.moving:
                 if not answered:
                     self.executor.coast(self.ctrl)
-                    if self.woke_late and self.loss.armed:
-                        self.counters["missed_while_late"] += 1
                 v = self.loss.account(answered, self.cycle)
+                if not answered and self.loss.armed:
+                    self._count_miss(inbox.arrived)
                 if v is not None:
                     self.reflex(v)
         inbox.next_cycle()
@@ -186,6 +188,15 @@ class SimRobot:
         if not self.hold_id:
             self.message_id += 1
         self.report.fill(self)
+
+    def _count_miss(self, arrived: int) -> None:
+        c = self.counters
+        if self.woke_late:
+            c["missed_while_late"] += 1
+        elif arrived == 0:
+            c["missed_silent"] += 1
+        else:
+            c["missed_unusable"] += 1
 
     # -- motions ---------------------------------------------------------------------------------
 

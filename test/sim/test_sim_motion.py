@@ -17,6 +17,7 @@ from sim_client import RawClient, drive, error_bits, realtime
 
 from rci_driver import protocol as wire
 from rci_driver.sim import SimProcess
+from rci_driver.sim.robot import MISS_CAUSES
 
 C = wire.Command
 B = wire.ErrorBit
@@ -540,6 +541,37 @@ def test_bit19_after_too_many_missed_cycles():
                 assert st["counters"]["longest_miss_run"] == 21
                 assert not st["moving"] and st["robot_mode"] == "REFLEX"
                 assert s["control_command_success_rate"] < 1.0
+                c = st["counters"]  # the 21: nothing arrived (unless the simulator woke late)
+                assert c["missed_silent"] + c["missed_while_late"] >= 21, c
+                assert c["missed_cycles"] == sum(c[k] for k in MISS_CAUSES), c
+            finally:
+                client.close()
+
+
+def test_missed_cycles_whose_commands_could_not_run_are_told_from_silent_ones():
+    """A client that answers each state with the id of one 5 states before (a stale answer,
+    too late to run): every cycle gets a datagram and misses; bit 19 after the threshold, and
+    the misses are counted as unusable, not silent."""
+    with SimProcess("xMate3", loss_threshold=20, extra_args=["--arm-timeout", "0.5"]) as sim:
+        sim.control.set_motor_power(True)
+        client = RawClient(sim)
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                drive(client, "joint", lambda t: q0, 50)
+                cmd = wire.new_command()
+                client.packing.pack(cmd["q_c"], q0)
+                for _ in range(200):
+                    s = client.recv_state(0.5)
+                    if s["errors"].any():
+                        break
+                    cmd["message_id"] = int(s["message_id"]) - 5
+                    client.send_command(cmd)
+                assert error_bits(s) == [B.INSTABILITY]
+                c = status_once(sim, lambda st: not st["moving"], "the reflex")["counters"]
+                assert c["missed_unusable"] + c["missed_while_late"] >= 21, c
+                assert c["stale_commands"] >= 21, c
+                assert c["missed_cycles"] == sum(c[k] for k in MISS_CAUSES), c
             finally:
                 client.close()
 

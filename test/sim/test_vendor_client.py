@@ -22,6 +22,7 @@ from vendor_client import FINISHED, VendorClient, VendorError
 from rci_driver import protocol as wire
 from rci_driver.kinematics import RobotModel
 from rci_driver.sim import SimProcess
+from rci_driver.sim.robot import MISS_CAUSES
 from rci_driver.spec import load_spec
 
 C = wire.Command
@@ -173,7 +174,7 @@ def run_vendor(sim, name: str) -> tuple[dict, dict]:
     counters = dict(st["command_timing"], client_resends=stats.resends,
                     hiccups=st["faults"]["hiccups"]["hiccups"],
                     client_stalled=stalled_cycles(client.log),
-                    missed_while_late=st["counters"]["missed_while_late"])
+                    **{k: st["counters"][k] for k in MISS_CAUSES})
     return st, counters
 
 
@@ -195,11 +196,14 @@ def test_vendor_trajectories_run_to_the_end_with_state_hiccups(model_sim, name):
     assert not st["errors"], (st["last_error"], counters)
     assert not st["moving"]  # FINISHED -> StopMove
     # >= 0.99, or the cycles missed beyond those the host caused within 1 % of the rate's
-    # 1000-cycle window: the cycles it stalled this process for, and the misses in cycles the
-    # simulator itself woke late (a controller that is never late has neither)
-    host = counters["client_stalled"] + counters["missed_while_late"]
+    # 1000-cycle window. The host's: the cycles the simulator itself woke late in, and those no
+    # command arrived for (the client sends at least every 1.5 ms when it runs: a cycle it sent
+    # nothing for is one the host kept it from running). What is left are cycles whose commands
+    # arrived and did not run: a resend taken for a copy or a stale answer, the rule under test.
+    host = counters["missed_while_late"] + counters["missed_silent"]
     assert st["success_rate"] >= 0.99 or counters["missed"] - host <= 10, \
         (st["success_rate"], counters)
+    assert counters["missed"] == sum(counters[k] for k in MISS_CAUSES), counters
     assert counters["hiccups"] >= 2 and counters["client_resends"] >= 1, counters
     assert counters["resends_executed"] >= 1, counters  # the resends ran, by arrival
     assert counters["stale_at_start"] > 20, counters  # the vendor's burst after the 1 s sleep
