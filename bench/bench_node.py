@@ -3,15 +3,16 @@
 0. the baseline of the same run: a bare echo client (bench_loop's) for min(N, 30) s;
 1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
 2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz and
-   recording on, MoveJoints goals back and forth for N s, this process subscribing to both;
+   recording on, MoveJoints goals back and forth for N s, a probe process (topic_probe.py)
+   subscribing to both;
 3. overload, on purpose: every state topic at 1 kHz (joint_states, robot_state, wrench,
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
 Printed side by side: loop response time (echo and client: every cycle; node: per 1000-cycle
 window from link_statistics), each p99.9 as a multiple of the echo's, the simulated
 controller's success rate, missed cycles and longest miss run, then the node's achieved topic
-rates, topic latency (header stamp -> receipt here) and CPU use of the node process and of its
-real-time child (from /proc/<pid>/stat), idle and moving.
+rates, topic latency (header stamp -> DDS reception in the probe) and CPU use of the node
+process and of its real-time child (from /proc/<pid>/stat), idle and moving.
 With --hog a busy process competes for the CPUs during both runs.
 
     .venv/bin/python bench/bench_node.py --seconds 60 [--hog] [--priority 80]
@@ -21,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import struct
+import select
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,6 +41,7 @@ os.environ.update(ros_env())
 
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers import run as control  # noqa: E402
+from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
@@ -80,28 +84,68 @@ def sim_counters(sim: SimProcess) -> dict:
             "reflexes": c["reflexes"], "errors": s["errors"]}
 
 
-class StampRecorder:
-    """Receive times and header stamps of a topic, from the serialized bytes (raw=True: no
-    deserialization, so this process keeps up at 1 kHz and the latency is the node's)."""
+class TopicProbe:
+    """bench/topic_probe.py in a process of its own: the topics' samples, taken without an
+    executor (one in this process, at 2 kHz, took 80 % of a core beside the node it measured)."""
 
-    _STAMP = struct.Struct("<iI")  # after the 4-byte CDR encapsulation header
+    def __init__(self, env: dict, topics: dict[str, tuple[str, str]], timeout: float = 30.0):
+        """topics: name -> (full topic name, type as pkg/msg/Name)."""
+        args = [sys.executable, os.path.join(HERE, "topic_probe.py")]
+        for full, kind in topics.values():
+            args += [full, kind]
+        self.names = list(topics)
+        self.dir = tempfile.mkdtemp(prefix="bench_probe_")
+        self.proc = subprocess.Popen(args, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True, bufsize=1)
+        self._expect("ready", timeout)
 
-    def __init__(self, node, msg_type, topic: str) -> None:
-        self.stamps: list[float] = []
-        self.times: list[float] = []
-        self.sub = node.create_subscription(msg_type, topic, self._on, 100, raw=True)
-
-    def _on(self, data: bytes) -> None:
-        self.times.append(time.time())
-        sec, nsec = self._STAMP.unpack_from(data, 4)
-        self.stamps.append(sec + nsec * 1e-9)
+    def _expect(self, word: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.proc.stdout], [], [], deadline - time.monotonic())
+            if not ready:
+                break
+            line = self.proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"topic_probe exited (code {self.proc.poll()})")
+            if line.strip() == word:
+                return
+        raise RuntimeError(f"topic_probe: no {word!r} within {timeout:g} s")
 
     def clear(self) -> None:
-        self.stamps, self.times = [], []
+        self.proc.stdin.write("clear\n")
 
-    def latency(self) -> np.ndarray:
-        n = min(len(self.stamps), len(self.times))
-        return np.array(self.times[:n]) - np.array(self.stamps[:n])
+    def collect(self) -> dict[str, dict[str, np.ndarray]]:
+        """name -> {"received": DDS reception - stamp, "taken": taken here - stamp} (s)."""
+        path = os.path.join(self.dir, "samples.npz")
+        self.proc.stdin.write(f"dump {path}\n")
+        self._expect("ok", 30.0)
+        out = {}
+        with np.load(path) as z:
+            for i, name in enumerate(self.names):
+                stamp = z[f"t{i}_stamp"]
+                out[name] = {"received": z[f"t{i}_received"] - stamp,
+                             "taken": z[f"t{i}_taken"] - stamp}
+        return out
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(10.0)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+            self.proc.wait()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def topic_figures(got: dict, seconds: float) -> dict:
+    """Rates received and latencies (DDS reception and taken by the probe) of one phase."""
+    out = {}
+    for name in ("js", "rs"):
+        out[name + "_rate"] = len(got[name]["received"]) / seconds
+        out["latency_" + name] = got[name]["received"]
+        out["taken_" + name] = got[name]["taken"]
+    return out
 
 
 def published(diag) -> tuple[float, dict]:
@@ -180,21 +224,21 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
     from diagnostic_msgs.msg import DiagnosticArray
     from node_harness import NodeUnderTest
     from rclpy.action import ActionClient
-    from sensor_msgs.msg import JointState
 
     from rci_msgs.action import MoveJoints
     from rci_msgs.msg import LinkStatistics
-    from rci_msgs.msg import RobotState as RobotStateMsg
 
     rates = NODE_RATES if rates is None else rates
     rig = NodeUnderTest(model, plugins=False, loss_threshold=1000, recording=recording,
                         params={"realtime.priority": priority, **rates})
     rig.start()
+    probe = None
     try:
         pid = rig.proc.pid
         child = realtime_child(pid)
-        js = StampRecorder(rig.client, JointState, rig.topic("joint_states"))
-        rs = StampRecorder(rig.client, RobotStateMsg, rig.topic("robot_state"))
+        probe = TopicProbe(rig.env, {
+            "js": (rig.topic("joint_states"), "sensor_msgs/msg/JointState"),
+            "rs": (rig.topic("robot_state"), "rci_msgs/msg/RobotState")})
         ls = rig.record(LinkStatistics, "link_statistics")
         diag = rig.record(DiagnosticArray, "diagnostics")
         diag.wait(timeout=10.0)
@@ -202,23 +246,21 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         # idle: states published at 1 kHz, no motion
         time.sleep(1.0)
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
-        js.clear()
-        rs.clear()
+        probe.clear()
         d0 = published(diag)
         time.sleep(min(5.0, seconds / 4))
         idle_t = time.monotonic() - t0
+        got = probe.collect()
         idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
                 "child_cpu": ((cpu_seconds(child) - k0) / idle_t) if child else float("nan"),
-                "js_rate": len(js.times) / idle_t, "rs_rate": len(rs.times) / idle_t,
-                "published": rate(d0, published(diag))}
+                **topic_figures(got, idle_t), "published": rate(d0, published(diag))}
         # moving: MoveJoints back and forth
         q0 = np.array(rig.sim.control.status()["q"])
         qa, qb = goals(q0)
         client = ActionClient(rig.client, MoveJoints, f"{rig.node_name}/move_joints")
         assert client.wait_for_server(10.0)
         rig.sim.control.reset_counters()
-        js.clear()
-        rs.clear()
+        probe.clear()
         ls.clear()
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
         d0, r0 = published(diag), recorder_status(diag)
@@ -237,30 +279,29 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
                 rig.sim.control.reset(motors_on=True)
             moves += 1
         move_t = time.monotonic() - t0
+        got = probe.collect()
         moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
                   "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
-                  "js_rate": len(js.times) / move_t, "rs_rate": len(rs.times) / move_t,
+                  **topic_figures(got, move_t),
                   "published": rate(d0, published(diag)), "recorder": (r0, recorder_status(diag))}
-        lat, lat_rs = js.latency(), rs.latency()
         stats = list(ls.messages)
         client.destroy()
         sim = sim_counters(rig.sim)
         # overload: every state topic at 1 kHz, more than the node can publish
         rig.set_params(wrench_rate=1000.0, tcp_pose_rate=1000.0)
         time.sleep(1.0)
-        js.clear()
-        rs.clear()
+        probe.clear()
         c0, t0, d0 = cpu_seconds(pid), time.monotonic(), published(diag)
         time.sleep(max(5.0, seconds / 4))
         over_t = time.monotonic() - t0
+        got = probe.collect()
         over = {"node_cpu": (cpu_seconds(pid) - c0) / over_t, "child_cpu": float("nan"),
-                "js_rate": len(js.times) / over_t, "rs_rate": len(rs.times) / over_t,
-                "published": rate(d0, published(diag)), "latency_js": js.latency(),
-                "latency_rs": rs.latency()}
+                **topic_figures(got, over_t), "published": rate(d0, published(diag))}
         return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
-                "latency_js": lat, "latency_rs": lat_rs, "link": stats,
-                "sim": sim, "overload": over}
+                "link": stats, "sim": sim, "overload": over}
     finally:
+        if probe is not None:
+            probe.close()
         rig.stop()
 
 
@@ -272,6 +313,10 @@ def _lat(x: np.ndarray) -> str:
         return "no samples"
     p = np.percentile(x, [50, 99, 99.9]) * 1e3
     return f"p50 {p[0]:6.2f}  p99 {p[1]:6.2f}  p99.9 {p[2]:7.2f}  max {x.max() * 1e3:7.2f} ms"
+
+
+def _p(x: np.ndarray, q: float) -> str:
+    return f"{np.percentile(x, q) * 1e3:.2f} ms" if len(x) else "-"
 
 
 def link_figures(messages: list) -> dict:
@@ -316,7 +361,7 @@ def report(client: dict, node: dict, seconds: float) -> None:
               f"{d['reflexes']} {d['errors'] or ''}")
     if node["failures"]:
         print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
-    print("\n=== topics (this process subscribing raw: no deserialization) ===")
+    print("\n=== topics (bench/topic_probe.py subscribing raw in its own process) ===")
     for phase in ("idle", "moving", "overload"):
         d = node[phase]
         pub = d["published"]
@@ -327,11 +372,14 @@ def report(client: dict, node: dict, seconds: float) -> None:
             f"{k[8:]} {v:.1f}/s" for k, v in pub.items() if k.startswith("skipped ")))
         print(f"         CPU: node {d['node_cpu'] * 100:5.1f} %, real-time child "
               f"{d['child_cpu'] * 100:5.1f} % of one core")
-    print(f"latency joint_states  {_lat(node['latency_js'])}   (moving)")
-    print(f"latency robot_state   {_lat(node['latency_rs'])}   (moving)")
-    over = node["overload"]
-    print(f"latency joint_states  {_lat(over['latency_js'])}   (overload: all 5 topics at 1 kHz)")
-    print(f"latency robot_state   {_lat(over['latency_rs'])}   (overload)")
+    print("latency: header stamp (the loop's receipt of the state) -> DDS reception in the probe "
+          "process; [taken: -> the probe's take]")
+    for phase, what in (("idle", "idle"), ("moving", "moving"),
+                        ("overload", "overload: all 5 topics at 1 kHz")):
+        d = node[phase]
+        for name, topic in (("js", "joint_states"), ("rs", "robot_state")):
+            print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [taken: "
+                  f"p99 {_p(d['taken_' + name], 99)}]")
 
 
 def main() -> None:
@@ -343,15 +391,19 @@ def main() -> None:
     args = ap.parse_args()
     h = hog() if args.hog else None
     try:
+        s0 = host_steal_s()
         client = run_client(args.model, args.seconds, args.priority)
+        s1 = host_steal_s()
         with tempfile.TemporaryDirectory(prefix="bench_node_") as bag:
             node = run_node(args.model, args.seconds, args.priority, recording=bag)
+        s2 = host_steal_s()
     finally:
         if h is not None:
             h.kill()
             h.wait()
     print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, load average "
-          f"{os.getloadavg()[0]:.2f}")
+          f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
+          f"{s2 - s1:.2f} s during the node's phases")
     report(client, node, args.seconds)
 
 

@@ -40,6 +40,10 @@ rci_driver:
     robot_state_rate: 100.0          # rci_msgs/RobotState on robot_state
     wrench_rate: 100.0               # geometry_msgs/WrenchStamped on wrench and wrench_fc
     tcp_pose_rate: 100.0             # geometry_msgs/PoseStamped on tcp_pose
+    tf_rate: 100.0                   # tf2_msgs/TFMessage on /tf: at most this rate, each with a
+                                     # joint_states message (same state and stamp), so at most
+                                     # joint_states_rate (robot_state_publisher's
+                                     # publish_frequency; its default is 20)
     io_rate: 10.0                    # rci_msgs/IOState on io; also the TCP polling rate of the
                                      # digital inputs, motor power and safety stop (keep it low:
                                      # TCP is not the 1 kHz path; at most 100)

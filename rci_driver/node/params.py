@@ -21,8 +21,8 @@ from rci_driver.spec import MODELS, load_spec
 
 NODE_NAME = "rci_driver"
 MAX_RATE = 1000.0
-RATES = ("joint_states_rate", "robot_state_rate", "wrench_rate", "tcp_pose_rate", "io_rate",
-         "diagnostics_rate")
+RATES = ("joint_states_rate", "robot_state_rate", "wrench_rate", "tcp_pose_rate", "tf_rate",
+         "io_rate", "diagnostics_rate")
 
 
 class ConfigError(ValueError):
@@ -56,6 +56,7 @@ SCHEMA: dict[str, P] = {
     "robot_state_rate": _nonneg_rate("robot_state publish rate"),
     "wrench_rate": _nonneg_rate("wrench publish rate"),
     "tcp_pose_rate": _nonneg_rate("tcp_pose publish rate"),
+    "tf_rate": _nonneg_rate("/tf publish rate, at most joint_states_rate"),
     "io_rate": _nonneg_rate("io publish and TCP polling rate", 100.0),
     "diagnostics_rate": _nonneg_rate("diagnostics publish rate", 100.0),
     "controller": P(str, None, description="controller plugin started at start-up ('': none)"),

@@ -2,7 +2,9 @@
 the configured rates.
 
 A plain thread, not executor callbacks (the cheapest way found to publish at 1 kHz from
-Python). Each wake-up it drains the child's log ring: every state goes to the recorder, in
+Python). It wakes when the next due state is expected, at most every MIN_WAKE (2 ms: at 1 kHz
+two states a wake-up; a wake-up itself costs more than a state) and at least every MAX_WAKE.
+Each wake-up it drains the child's log ring: every state goes to the recorder, in
 order; the topics get only the newest due states (at most KEEP_UP per topic per wake-up), and
 the due states passed over are counted in `skipped` (diagnostics show it). So a publisher that
 cannot keep up (a slow machine, rates too high) never builds a backlog: what it publishes is at
@@ -32,8 +34,14 @@ from rci_msgs.msg import RobotState as RobotStateMsg
 
 MONITOR_PERIOD = 0.2  # s between the link monitor's reads of the log ring
 BATCH = 200  # states taken from the ring at once
-KEEP_UP = 2  # due states published per topic and wake-up: the newest two (the second when the
-# wake-up came a little late: a publisher that keeps up must not drop one on every timer jitter)
+KEEP_UP = 4  # due states published per topic and wake-up: the newest four (a wake-up every
+# MIN_WAKE finds two at 1 kHz; more when it came late: a publisher that keeps up must not drop one
+# on every timer jitter)
+MIN_WAKE = 0.002  # s from one wake-up to the next at least: at 1 kHz the states of 2 ms go out
+# together. A wake-up's first state costs this thread ~440 µs of CPU here, the second ~200 (cold
+# caches after the sleep), and the node at 1 kHz needed a whole core waking for each state
+MAX_WAKE = 0.01  # s: robot-mode changes, error onsets and the recorder wait at most this long
+DUE_MARGIN = 0.0003  # s after the expected arrival of the next due state before waking for it
 STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 
 
@@ -77,8 +85,11 @@ class StatePublisher:
         self._errors_seen = False
         self.published = dict.fromkeys(self._last_id, 0)
         self.skipped = dict.fromkeys(self._last_id, 0)  # due states not published (behind)
-        self.on_joint_states = None  # (state, stamp) after each joint_states message: TF
+        # (state, stamp) with a joint_states message, at most tf_rate (TF), on the same grid
+        self.on_joint_states = None
+        self._last_tf_id = -(10**9)
         self._tail = 0  # the next ring record to read (start(), this thread, then close())
+        self._newest: tuple[int, float] | None = None  # (message_id, t_recv) of the last read
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rci-publisher", daemon=True)
 
@@ -147,13 +158,23 @@ class StatePublisher:
                 if last_state is None:
                     last_state = wire.new_state()
                 stamp = convert.stamp(time.time())
-                if not self._guard("publishing", self._robot_state, None, last_state, stamp,
-                                   False):
+                if not self._guard("publishing", self._robot_state, last_state, stamp, False):
                     return
-            # the next state is due a cycle after this wake-up: sleep what is left of it
-            wait = max(self.cycle - (time.monotonic() - now), 0.0002) if periods else 0.01
+            wait = self._sleep_for(periods, now)
             wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
             self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
+
+    def _sleep_for(self, periods: dict[str, int], woke: float) -> float:
+        """Until the next due state is expected (DUE_MARGIN after it), but MIN_WAKE after the
+        wake-up at `woke` at least and MAX_WAKE at most: at 100 Hz a wake-up a state, at 1 kHz
+        one every 2 ms."""
+        soonest = max(MIN_WAKE - (time.monotonic() - woke), 0.0002)
+        if not periods or self._newest is None:
+            return max(soonest, MAX_WAKE)
+        mid, t_recv = self._newest
+        due = min(self._last_id[topic] + k for topic, k in periods.items())
+        wait = t_recv + (due - mid) * self.cycle + DUE_MARGIN - time.time()
+        return min(max(wait, soonest), MAX_WAKE)
 
     def _guard(self, what: str, fn, *args) -> bool:
         """Run fn; log what failed; False once the ROS context is gone (the thread ends)."""
@@ -182,6 +203,7 @@ class StatePublisher:
                 break
             states = records["state"]
             newest = states[-1]
+            self._newest = (int(newest["message_id"]), float(records["t_recv"][-1]))
             self._modes_and_errors(states)
             mids = states["message_id"].tolist()
             for topic, k in periods.items():
@@ -208,19 +230,18 @@ class StatePublisher:
                 keep[mid][0].append(topic)
         out = [(topics, chunk[i], float(t[i])) for topics, chunk, i, t in
                (keep[mid] for mid in sorted(keep)) if topics]
-        return out, newest.copy()
+        return out, newest  # a view of the last chunk, a copy of its own (read_log)
 
     def _modes_and_errors(self, states) -> None:
-        """The latched robot_mode on every change, and the error onset, over a batch."""
-        modes = states["robot_mode"]
-        if self._robot_mode is None or (modes != self._robot_mode).any():  # rare: per state
-            for mode in modes.tolist():
-                if mode != self._robot_mode:
-                    self._robot_mode = mode
-                    self.pub["robot_mode"].publish(String(data=wire.RobotMode(mode).name))
-        errors = states["errors"].any(axis=1)
-        if errors.any() or self._errors_seen:
-            for e in errors.tolist():
+        """The latched robot_mode on every change, and the error onset, over a batch. In plain
+        Python and bytes for the usual batch of a state or two: a numpy call costs ~5 µs here."""
+        for mode in states["robot_mode"].tolist():
+            if mode != self._robot_mode:
+                self._robot_mode = mode
+                self.pub["robot_mode"].publish(String(data=wire.RobotMode(mode).name))
+        errors = states["errors"]
+        if self._errors_seen or errors.tobytes().strip(b"\0"):  # rare: per state
+            for e in errors.any(axis=1).tolist():
                 if e and not self._errors_seen:
                     self.on_error_onset()
                 self._errors_seen = e
@@ -230,17 +251,24 @@ class StatePublisher:
         if not topics:
             return
         stamp = convert.stamp(t_recv)
-        state = wire.RobotState(rec, self.rtp.packing)
         for topic in topics:
-            getattr(self, "_" + topic)(state, rec, stamp, connected)
+            getattr(self, "_" + topic)(rec, stamp, connected)
             self.published[topic] += 1
 
-    def _joint_states(self, state, rec, stamp, connected) -> None:
+    def _joint_states(self, rec, stamp, connected) -> None:
         self.pub["joint_states"].publish(self._js_bytes.write(rec, stamp.sec, stamp.nanosec))
-        if self.on_joint_states is not None:
-            self.on_joint_states(state, stamp)
+        if self.on_joint_states is None:
+            return
+        rate = self.rates.get("tf_rate", 0.0)
+        mid = int(rec["message_id"])
+        # like robot_state_publisher's publish_frequency: at most tf_rate, each with the
+        # joint_states message of its state (same stamp)
+        if rate > 0 and (mid - self._last_tf_id >= round(1.0 / (rate * self.cycle))
+                         or mid < self._last_tf_id):
+            self._last_tf_id = mid
+            self.on_joint_states(wire.RobotState(rec, self.rtp.packing), stamp)
 
-    def _robot_state(self, state, rec, stamp, connected) -> None:
+    def _robot_state(self, rec, stamp, connected) -> None:
         power, stop, tcp_up = self.tcp_status()  # connected: states arrive and TCP is up
         power, stop, connected = bool(power), int(stop or 0), connected and tcp_up
         data = self._rs_bytes.write(rec, stamp.sec, stamp.nanosec, power, stop, connected)
@@ -251,7 +279,7 @@ class StatePublisher:
             data = msg
         self.pub["robot_state"].publish(data)
 
-    def _wrench(self, state, rec, stamp, connected) -> None:
+    def _wrench(self, rec, stamp, connected) -> None:
         for topic, field, frame in (("wrench", "tau_ext_in_base", self.frames["base"]),
                                     ("wrench_fc", "tau_ext_in_stiff", self.frames["fc"])):
             msg = WrenchStamped()
@@ -260,7 +288,7 @@ class StatePublisher:
             convert.fill_wrench(msg, rec[field])
             self.pub[topic].publish(msg)
 
-    def _tcp_pose(self, state, rec, stamp, connected) -> None:
+    def _tcp_pose(self, rec, stamp, connected) -> None:
         msg = PoseStamped()
         msg.header.stamp = stamp
         msg.header.frame_id = self.frames["base"]

@@ -336,7 +336,9 @@ class Recorder:
     def _encode_loops(self, items: list[Item]) -> dict[int, tuple]:
         """The loop batches of one drain (~50 ms of them, one a ms) encoded in one call per run
         between joint-slot changes: numpy's per-call cost, not the records, is what encoding a
-        batch of a few records costs. {id(batch): (times, messages)} for runs of two or more."""
+        batch of a few records costs. The messages queued between the batches (the published
+        topics, one or more a ms) do not end a run. {id(batch): (times, messages)} for runs of
+        two or more."""
         out: dict[int, tuple] = {}
         run: list[LoopBatch] = []
         encoder = self._encoder
@@ -344,8 +346,13 @@ class Recorder:
             if isinstance(item, LoopBatch):
                 run.append(item)
                 continue
+            if item is not None and not isinstance(item, JointSlots):
+                continue  # written in queue order by _handle; the encoder stays the same
             if len(run) > 1:
-                times, messages = encoder.encode(np.concatenate([b.records for b in run]))
+                # joined as bytes: np.concatenate of this nested dtype promotes it field by field
+                joined = np.frombuffer(b"".join(b.records.tobytes() for b in run),
+                                       run[0].records.dtype)
+                times, messages = encoder.encode(joined)
                 at = 0
                 for b in run:
                     k = len(b.records)

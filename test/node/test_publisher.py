@@ -16,7 +16,7 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from rci_driver import protocol as wire  # noqa: E402
-from rci_driver.node.publishers import StatePublisher  # noqa: E402
+from rci_driver.node.publishers import KEEP_UP, StatePublisher  # noqa: E402
 from rci_driver.realtime.rtprocess import RealtimeProcess  # noqa: E402
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -81,14 +81,16 @@ def test_behind_it_publishes_the_newest_state_and_counts_the_skipped(rig):
     log_states(rtp, range(31, 301), wire.RobotMode.MOVE, error_at=150)  # 300 behind
     due, newest = pub._drain(periods)
     assert int(newest["message_id"]) == 300
-    # per topic the newest two due states, oldest first (robot_state's grid: 1, 11, ..., 291)
-    assert [(topics, int(rec["message_id"])) for topics, rec, _ in due] == [
-        (["robot_state"], 281), (["robot_state"], 291), (["joint_states"], 299),
-        (["joint_states"], 300)]
-    assert pub.skipped == {"joint_states": 298, "robot_state": 28, "wrench": 0, "tcp_pose": 0}
+    # per topic the newest KEEP_UP due states, oldest first (robot_state's grid: 1, 11, .., 291)
+    k = KEEP_UP
+    assert [(topics, int(rec["message_id"])) for topics, rec, _ in due] == sorted(
+        [(["robot_state"], 291 - 10 * i) for i in range(k)]
+        + [(["joint_states"], 300 - i) for i in range(k)], key=lambda x: x[1])
+    assert pub.skipped == {"joint_states": 300 - k, "robot_state": 30 - k, "wrench": 0,
+                           "tcp_pose": 0}
     for topics, rec, t in due:
         pub._publish(rec, t, topics, True)
-    assert pub.published["joint_states"] == 2 and pub.published["robot_state"] == 2
+    assert pub.published["joint_states"] == k and pub.published["robot_state"] == k
     assert pub.recorder.ids == list(range(1, 301)) and pub.recorder.lost == 0  # every state
     assert pub._robot_mode == wire.RobotMode.MOVE and onsets == [1]  # seen though not published
     # caught up: the next state is published, nothing more is skipped
@@ -96,8 +98,58 @@ def test_behind_it_publishes_the_newest_state_and_counts_the_skipped(rig):
     due, _ = pub._drain(periods)
     assert [(t, int(rec["message_id"])) for t, rec, _ in due] == [
         (["joint_states", "robot_state"], 301)]  # on robot_state's grid too
-    assert pub.skipped["joint_states"] == 298
+    assert pub.skipped["joint_states"] == 300 - k
     assert pub._drain(periods) is None  # nothing new
+
+
+@pytest.mark.parametrize("tf_rate, every", [(100.0, 10), (1000.0, 1), (2000.0, 1), (0.0, None)])
+def test_tf_goes_with_joint_states_at_most_at_tf_rate(rig, tf_rate, every):
+    """joint_states at 1 kHz: /tf with every `every`-th of them (the same state and stamp),
+    never more often than joint_states; tf_rate 0: no /tf."""
+    pub, rtp, _ = rig
+    pub.rates["tf_rate"] = tf_rate
+    tf: list[tuple[int, object]] = []
+    pub.on_joint_states = lambda state, stamp: tf.append((int(state.message_id), stamp))
+    for mid in range(1, 101):  # one state per wake-up, as when the publisher keeps up
+        log_states(rtp, [mid])
+        due, _ = pub._drain(pub._periods())
+        for topics, rec, t in due:
+            pub._publish(rec, t, topics, True)
+    assert pub.published["joint_states"] == 100
+    if every is None:
+        assert tf == []
+        return
+    assert [mid for mid, _ in tf] == list(range(1, 101, every))
+    from rci_driver.node import convert
+
+    for mid, stamp in tf:  # the joint_states message's stamp (log_states: t_recv)
+        assert stamp == convert.stamp(1000.0 + mid * 1e-3)
+
+
+def test_it_sleeps_until_the_next_due_state_at_most_every_two_ms(rig):
+    """joint_states at 1 kHz: a wake-up every MIN_WAKE (2 ms, two states), not every state;
+    robot_state alone at 100 Hz: until the next due state is expected (10 ms after the last
+    one published, DUE_MARGIN after it), at most MAX_WAKE; no state yet: MAX_WAKE."""
+    import time
+
+    from rci_driver.node.publishers import DUE_MARGIN, MAX_WAKE, MIN_WAKE
+
+    pub, rtp, _ = rig
+    assert pub._sleep_for(pub._periods(), time.monotonic()) == MAX_WAKE  # nothing read yet
+    woke = time.monotonic()
+    now = time.time()
+    slot = rtp.ring.slot()
+    slot["t_recv"], slot["response_ns"], slot["state"]["message_id"] = now, -1, 1
+    rtp.ring.commit()
+    due, _ = pub._drain(pub._periods())
+    for topics, rec, t in due:
+        pub._publish(rec, t, topics, True)
+    assert MIN_WAKE - 0.001 < pub._sleep_for(pub._periods(), woke) <= MIN_WAKE
+    pub.rates["joint_states_rate"] = 0.0  # robot_state at 100 Hz only: next due is id 11
+    wait = pub._sleep_for(pub._periods(), woke)
+    assert abs(wait - (now + 0.010 + DUE_MARGIN - time.time())) < 0.001, wait
+    pub.rates["robot_state_rate"] = 1.0  # the next due state a second away
+    assert pub._sleep_for(pub._periods(), woke) == MAX_WAKE
 
 
 def test_the_skipped_count_reaches_the_diagnostics(rig):
@@ -105,7 +157,7 @@ def test_the_skipped_count_reaches_the_diagnostics(rig):
     from rci_driver.realtime.records import STATUS_DTYPE
 
     pub, rtp, _ = rig
-    log_states(rtp, range(1, 7))
+    log_states(rtp, range(1, KEEP_UP + 5))  # 4 more than the publisher takes at once
     pub._drain(pub._periods())
     status = np.zeros((), STATUS_DTYPE)
     status["connected"] = 1

@@ -279,6 +279,29 @@ def test_cdr_size_is_exact():
         assert len(again) == len(data), typ
 
 
+def test_loop_batches_between_published_messages_are_encoded_together(tmp_path, monkeypatch):
+    """The node queues one small loop batch a ms with the published messages between them:
+    a drain encodes its batches in one call (numpy's per-call cost is what a small batch
+    costs), and every cycle is still written, in order."""
+    calls = []
+    encode = loopcycle.LoopCycleEncoder.encode
+    monkeypatch.setattr(loopcycle.LoopCycleEncoder, "encode",
+                        lambda self, records: calls.append(len(records)) or encode(self, records))
+    rec = Recorder(tmp_path, "interleaved", model=MODEL, flush_interval=10.0, fsync=False)
+    records = log_records(600, time.time())
+    t0 = time.time_ns()
+    for i in range(0, len(records), 2):  # as the publisher thread drains the ring
+        assert rec.write_loop_records(records[i:i + 2])
+        assert rec.write("joint_states", joint_state(i, t0 + i * 1_000_000), t0 + i * 1_000_000)
+    rec.close()
+    assert sum(calls) == len(records)
+    assert len(calls) < len(records) // 2 // 10, calls  # not one call per batch (300 of them)
+    with reader(rec.path) as r:
+        ids = [r.deserialize(raw, c.msgtype).message_id
+               for c, _t, raw in r.messages() if c.topic == "/rci/loop"]
+    assert ids == records["state"]["message_id"].tolist()
+
+
 def test_full_queue_drops_and_counts(tmp_path):
     from std_msgs.msg import String
 
