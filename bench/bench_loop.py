@@ -59,7 +59,7 @@ def sim_figures(sim: SimProcess) -> dict:
     armed = c["missed_cycles"] + c["commands_executed"]
     return {"success": 1.0 - c["missed_cycles"] / armed if armed else 0.0,
             "window": s["success_rate"], "missed": c["missed_cycles"],
-            "late": c["missed_while_late"],
+            "late": c["missed_while_late"], "silent": c["missed_silent"],
             "longest": c["longest_miss_run"], "states": c["states_sent"],
             "interval": s["timing_us"]["send_interval"]}
 
@@ -158,7 +158,8 @@ def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
     print(f"[{load:4}] {name:<23} response {percentiles_us(resp)}{ratio}")
     print(f"       {'':<23} sim: success {fig['success'] * 100:7.3f} % (last "
           f"1000 cycles {fig['window'] * 100:.1f} %)  missed "
-          f"{fig['missed']} ({fig['late']} while the simulator woke late)  longest miss run "
+          f"{fig['missed']} ({fig['late']} while the simulator woke late, {fig['silent']} with "
+          f"no command arrived in time)  longest miss run "
           f"{fig['longest']}  states "
           f"{fig['states']}  -> {'meets' if meets(resp, fig, echo_p999) else 'MISSES'} "
           f"targets{extra}")

@@ -49,29 +49,41 @@ def plugin_path(folder: Path) -> list[str]:
 
 
 class Recorder:
-    """Messages of one topic with their receive times (time.time())."""
+    """Messages of one topic with their receive times (time.time()). The client's executor
+    thread appends while a test reads: `messages` and `times` are copies taken under the lock
+    (iterating the live deque raised "deque mutated during iteration" in a CI run)."""
 
     def __init__(self, node, msg_type, topic: str, qos=10, keep: int = 20000) -> None:
-        self.messages: deque = deque(maxlen=keep)
-        self.times: deque = deque(maxlen=keep)
+        self._messages: deque = deque(maxlen=keep)
+        self._times: deque = deque(maxlen=keep)
         self._cond = threading.Condition()
         self.sub = node.create_subscription(msg_type, topic, self._on, qos)
 
+    @property
+    def messages(self) -> list:
+        with self._cond:
+            return list(self._messages)
+
+    @property
+    def times(self) -> list[float]:
+        with self._cond:
+            return list(self._times)
+
     def _on(self, msg) -> None:
         with self._cond:
-            self.messages.append(msg)
-            self.times.append(time.time())
+            self._messages.append(msg)
+            self._times.append(time.time())
             self._cond.notify_all()
 
     def clear(self) -> None:
         with self._cond:
-            self.messages.clear()
-            self.times.clear()
+            self._messages.clear()
+            self._times.clear()
 
     def mark(self) -> int:
         """How many messages are kept now: `wait(..., after=mark)` then sees only later ones."""
         with self._cond:
-            return len(self.messages)
+            return len(self._messages)
 
     def wait(self, predicate=lambda m: True, timeout: float = 5.0, after: int = 0):
         """The first message (already received or new; with `after`, received after that mark)
@@ -80,7 +92,7 @@ class Recorder:
         seen = after
         with self._cond:
             while True:
-                msgs = list(self.messages)
+                msgs = list(self._messages)
                 for m in msgs[seen:]:
                     if predicate(m):
                         return m
@@ -92,7 +104,10 @@ class Recorder:
                 self._cond.wait(left)
 
     def latest(self, timeout: float = 5.0):
-        return self.wait(timeout=timeout) if not self.messages else self.messages[-1]
+        with self._cond:
+            if self._messages:
+                return self._messages[-1]
+        return self.wait(timeout=timeout)
 
 
 class NodeUnderTest:
