@@ -22,6 +22,7 @@ import subprocess
 
 import pytest
 from helpers import ros_env
+from host_timing import pytest_runtest_call, pytest_runtest_makereport  # noqa: F401 - hooks
 
 os.environ.update(ros_env())
 os.environ.pop("ROS_LOCALHOST_ONLY", None)

@@ -30,6 +30,8 @@ from fault_support import (  # noqa: E402
 )
 
 BIT19 = "kInstabilityDetection"
+# loss counted against thresholds while test_sine runs at 1 kHz: a host stall adds misses
+pytestmark = pytest.mark.host_timing
 
 
 rig = fault_rig(record={"link": (M.LinkStatistics, "link_statistics")})

@@ -195,6 +195,7 @@ def names_of(node, ns: str) -> dict[str, set[str]]:
     return {"topics": {n for n, _ in pubs + subs}, "services": {n for n, _ in services}}
 
 
+@pytest.mark.host_timing
 def test_two_arms_at_once(client):
     left_sim = SimProcess("xMatePro7", loss_threshold=200).start()
     right_sim = SimProcess("xMate3", loss_threshold=200).start()

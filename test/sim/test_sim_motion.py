@@ -500,6 +500,7 @@ def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str]]:
             wire.error_names(states[-1]["errors"]))
 
 
+@pytest.mark.host_timing
 def test_a_late_client_catching_up_does_not_overshoot():
     """Cycles without a command: the joint target coasts on with the last command's velocity,
     so the answer after an 8-cycle gap, 9 samples on, is no step for the servo. Negative

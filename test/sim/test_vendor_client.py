@@ -187,6 +187,7 @@ def stalled_cycles(log: list[tuple[float, int, bool]]) -> int:
     return int(sum(round(g / 1e-3) - 1 for g in gaps if g > 2e-3))
 
 
+@pytest.mark.host_timing
 @pytest.mark.parametrize("name", list(TRAJECTORIES))
 def test_vendor_trajectories_run_to_the_end_with_state_hiccups(model_sim, name):
     if model_sim.model not in TRAJECTORIES[name][1]:
