@@ -98,8 +98,9 @@ def test_beyond_the_threshold_bit19_named_held_recovered(rig, fault):
     c = rig.sim.control
     if fault == "command burst":
         c.loss_burst(LOSS_THRESHOLD * 3, direction="command")
-    elif fault == "state burst":  # shorter than the loop's 100 ms without any state
-        c.loss_burst(LOSS_THRESHOLD + 30, direction="state")
+    elif fault == "state burst":  # far shorter than the loop's 100 ms without any state (by
+        # 45 ms: with a 20 ms margin a stalled host made it the client's timeout in a CI run)
+        c.loss_burst(LOSS_THRESHOLD + 5, direction="state")
     else:  # every command arrives too late to be executed
         c.set_delay(5.0, direction="command")
     m = failed_state(rig, "test_sine")

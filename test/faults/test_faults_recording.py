@@ -73,7 +73,9 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
     not_sent = st["faults"]["state"]["dropped"] + st["counters"]["states_paused"]
     gaps = [(int(a), int(b - a - 1)) for a, b in zip(ids[:-1], ids[1:]) if b - a > 1]
     assert missing <= not_sent, (missing, not_sent, gaps)  # the rest arrived, and all of it is here
-    assert missing >= 30 + 300, missing  # the burst and the pause are real gaps
+    # the burst and the pause are real gaps (the 0.4 s pause: 400 cycles, fewer when the host
+    # stalls the simulator, which then skips cycles: 274 in a CI run)
+    assert missing >= 30 + 200, missing
     bit19 = cycles["errors"][:, 19]
     assert bit19.any() and not bit19[-100:].any()  # the fault, and the recovery after it
     after = cycles["t"] > t_last

@@ -531,7 +531,10 @@ def test_bit19_after_too_many_missed_cycles():
                 t0 = time.monotonic()
                 time.sleep(0.3)  # silence after StartMove is tolerated (not armed yet)
                 st = sim.control.status()
-                assert st["moving"] and not st["armed"] and not st["errors"]
+                waited = time.monotonic() - t0
+                assert st["moving"] and not st["errors"]
+                # armed only once the 0.5 s arm timeout has passed (a stalled host can make it)
+                assert not st["armed"] or waited >= 0.5, waited
                 drive(client, "joint", lambda t: q0, 100)
                 st = sim.control.status()
                 assert st["armed"] and st["moving"]
