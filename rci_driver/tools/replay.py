@@ -14,13 +14,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import threading
 import time
 from pathlib import Path
 
 from rci_driver.recording import bagread
 
 INTERRUPTED = 130
+TEARDOWN_S = 10.0  # s: what a finished replay waits for rclpy's teardown
 VOLATILE_DEPTH = 100  # publisher history for volatile topics (the recorded depth may be 5 or 10)
 
 
@@ -122,7 +125,7 @@ def play(bag, rate: float = 1.0, topics: list[str] | None = None, start: float =
 
     rclpy.init()
     node = rclpy.create_node(node_name)
-    published = 0
+    published, code = 0, 1
     bar = None
     try:
         with bagread.open_reader(bag) as reader:
@@ -160,12 +163,34 @@ def play(bag, rate: float = 1.0, topics: list[str] | None = None, start: float =
                 if not loop:
                     break
             _flush(publishers)
+            code = 0
+    except KeyboardInterrupt:
+        code = INTERRUPTED
+        raise
     finally:
         if bar is not None:
             bar.end()
+        # said before the teardown, which a user need not wait for
+        print(f"replay: published {published} messages", file=sys.stderr, flush=True)
+        _bounded_teardown(node, rclpy, code)
+    return published
+
+
+def _bounded_teardown(node, rclpy, code: int, timeout: float = TEARDOWN_S) -> None:
+    """destroy_node and shutdown, given at most `timeout` s: DDS participant teardown is known to
+    hang now and then (Fast-DDS#235, rclpy#456), and a finished replay must still exit."""
+    def teardown() -> None:
         node.destroy_node()
         rclpy.try_shutdown()
-    return published
+
+    worker = threading.Thread(target=teardown, name="replay-teardown", daemon=True)
+    worker.start()
+    worker.join(timeout)
+    if worker.is_alive():
+        print(f"replay: the ROS teardown did not finish within {timeout:g} s; exiting without it",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(code)  # the exit code the replay would have had
 
 
 def main(argv=None) -> int:
@@ -201,9 +226,8 @@ def main(argv=None) -> int:
             result = intosim.replay_into_sim(a.bag, model=a.model)
             print(result.text(tol))
             return 0 if result.max_error <= tol else 1
-        n = play(a.bag, a.rate, a.topics, a.start, a.loop, not a.quiet, a.delay,
+        play(a.bag, a.rate, a.topics, a.start, a.loop, not a.quiet, a.delay,
                  a.wait_subscribers)
-        print(f"replay: published {n} messages", file=sys.stderr)
         return 0
     except KeyboardInterrupt:
         print("\nreplay: stopped (Ctrl-C)", file=sys.stderr)

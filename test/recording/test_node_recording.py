@@ -234,9 +234,11 @@ def test_loop_cycles_cover_the_session(session):
     span = (loop[-1][0] - loop[0][0]) * 1e-9
     js = session.messages[f"{NS}/joint_states"]
     assert span > 2.0 and span >= (js[-1][0] - js[0][0]) * 1e-9 - 0.1
-    assert 0.95 * 1000 * span <= len(loop), (len(loop), span)
     ids = np.array([m.message_id for _t, m in loop])
     assert np.all(np.diff(ids) >= 1)  # in order, each state once
+    # how close to 1 kHz the simulator runs is the host's (a stalled simulator skips cycles: a
+    # fresh-clone CI ran 94 %) and bench_loop's to measure: this floor only says it ran
+    assert 0.5 * 1000 * span <= ids[-1] - ids[0] + 1, (ids[0], ids[-1], span)
     # every state from the first to the last (the first ones, queued while the node started,
     # arrive in a burst: their count, not their receive times, is what says none is missing)
     assert len(loop) >= 0.999 * (ids[-1] - ids[0] + 1), (len(loop), ids[0], ids[-1])

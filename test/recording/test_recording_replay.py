@@ -9,6 +9,7 @@ The duration check is the issue's ±5 % of the played span; timing statistics li
 from __future__ import annotations
 
 import json
+import os
 import select
 import signal
 import subprocess
@@ -79,16 +80,34 @@ def bag(tmp_path_factory):
     return path, events
 
 
+def run_tool(argv: list[str], timeout: float) -> tuple[int, str]:
+    """The tool's exit code and stderr; if it outlives `timeout`, the failure carries where each
+    of its threads was (faulthandler's dump on SIGABRT), not only that it hung."""
+    env = dict(os.environ, PYTHONFAULTHANDLER="1")
+    tool = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    try:
+        _out, err = tool.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        tool.send_signal(signal.SIGABRT)
+        try:
+            _out, err = tool.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            tool.kill()
+            _out, err = tool.communicate()
+        pytest.fail(f"{argv[2:4]} still running after {timeout:g} s; its threads:\n{err}")
+    return tool.returncode, err
+
+
 def run_replay(bag_path, expected: int, *args: str) -> list:
     listener = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(expected), "30"],
                                 stdout=subprocess.PIPE, text=True)
     try:
         assert listener.stdout.readline().strip() == "ready"
-        replay = subprocess.run(
-            [sys.executable, "-m", "rci_driver.tools.replay", str(bag_path),
-             "--wait-subscribers", "15", "--delay", "0.3", *args],
-            capture_output=True, text=True, timeout=60)
-        assert replay.returncode == 0, replay.stderr
+        rc, stderr = run_tool([sys.executable, "-m", "rci_driver.tools.replay", str(bag_path),
+                               "--wait-subscribers", "15", "--delay", "0.3", *args], 60.0)
+        assert rc == 0, stderr
+        assert f"replay: published {expected} messages" in stderr, stderr
         # the listener's one result line, once it has all or its 30 s are up; not its exit: a
         # fresh-clone CI timed out in communicate() (40 s) with the replay done, and the
         # listener's teardown (destroy_node, rclpy.shutdown) is the part nothing here needs
@@ -283,3 +302,24 @@ def test_a_motion_with_unanswered_states_inside_is_one_segment():
     mode = np.zeros(600, dtype=np.uint8)
     segs = segments({"command_sent": sent, "controller_mode": mode})
     assert [(s.start, s.stop) for s in segs] == [(0, 400), (400 + MAX_GAP + 1, 600)]
+
+
+def test_a_teardown_that_hangs_does_not_keep_a_finished_replay(tmp_path):
+    """DDS teardown is known to hang now and then: the replay gives it TEARDOWN_S, then exits with
+    the code it would have had, saying so. (A stand-in node whose destroy_node never returns;
+    the bound is what is under test.)"""
+    script = textwrap.dedent("""
+        import sys, time, types
+        from rci_driver.tools import replay
+        node = types.SimpleNamespace(destroy_node=lambda: time.sleep(60))
+        replay._bounded_teardown(node, types.SimpleNamespace(try_shutdown=lambda: None), 3,
+                                 timeout=0.5)
+        print("not reached", flush=True)
+    """)
+    t0 = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=30)
+    assert done.returncode == 3, done.stderr
+    assert "not reached" not in done.stdout
+    assert "did not finish within 0.5 s" in done.stderr
+    assert time.monotonic() - t0 < 25
