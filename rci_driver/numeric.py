@@ -69,3 +69,12 @@ def latency_percentiles(samples) -> tuple[float, float, float, float]:
         return 0.0, 0.0, 0.0, 0.0
     p50, p99, p999 = (float(p) for p in np.percentile(a, LATENCY_QUANTILES))
     return p50, p99, p999, float(a.max())
+
+
+def records_copy(dtype: np.dtype, *chunks) -> np.ndarray:
+    """Records of `dtype` copied out of `chunks` (buffers or contiguous record arrays), joined,
+    through bytes: numpy copies records of a nested dtype field by field (30 µs for one loop log
+    record here, through bytes 1.5 µs), in np.array(copy=True) and np.concatenate alike."""
+    joined = bytearray().join(c.view(np.uint8) if isinstance(c, np.ndarray) else c
+                              for c in chunks)
+    return np.frombuffer(joined, dtype)

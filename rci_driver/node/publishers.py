@@ -118,13 +118,17 @@ class StatePublisher:
                 self.recorder.write_loop_records(records, lost)
 
     # -- the loop ---------------------------------------------------------------------------------
+    def _period(self, rate: float) -> int:
+        """A publish rate as a whole number of cycles, at least one (a state is published once)."""
+        return max(1, round(1.0 / (rate * self.cycle)))
+
     def _periods(self) -> dict[str, int]:
         r = self.rates
         out = {}
         for topic in ("joint_states", "robot_state", "wrench", "tcp_pose"):
             rate = r.get(topic + "_rate", 0.0)
             if rate > 0:
-                out[topic] = max(1, round(1.0 / (rate * self.cycle)))
+                out[topic] = self._period(rate)
         return out
 
     def _run(self) -> None:
@@ -263,7 +267,7 @@ class StatePublisher:
         mid = int(rec["message_id"])
         # like robot_state_publisher's publish_frequency: at most tf_rate, each with the
         # joint_states message of its state (same stamp)
-        if rate > 0 and (mid - self._last_tf_id >= round(1.0 / (rate * self.cycle))
+        if rate > 0 and (mid - self._last_tf_id >= self._period(rate)
                          or mid < self._last_tf_id):
             self._last_tf_id = mid
             self.on_joint_states(wire.RobotState(rec, self.rtp.packing), stamp)

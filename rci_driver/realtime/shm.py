@@ -16,6 +16,8 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from rci_driver.numeric import records_copy
+
 _SEQ = np.dtype("<u8")
 
 
@@ -140,14 +142,11 @@ class Ring(_Block):
         n = head - tail
         if max_records is not None:
             n = min(n, max_records)
-        # a copy through bytes: numpy copies records of a nested dtype field by field (30 µs
-        # for one log record here; through bytes 1.5 µs)
         k, start, raw = self.dtype.itemsize, tail % self.capacity, self.raw
         if start + n <= self.capacity:
-            copied = bytearray(raw[start * k:(start + n) * k])
+            out = records_copy(self.dtype, raw[start * k:(start + n) * k])
         else:  # wrapped around the end of the ring
-            copied = bytearray(raw[start * k:]) + raw[:(start + n - self.capacity) * k]
-        out = np.frombuffer(copied, self.dtype)
+            out = records_copy(self.dtype, raw[start * k:], raw[:(start + n - self.capacity) * k])
         # A record overwritten while we copied it is counted as lost (cannot be trusted).
         overrun = int(self._head) - (tail + 0) - (self.capacity - 1)
         if overrun > 0:

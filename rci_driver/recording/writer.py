@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
 
+from rci_driver.numeric import records_copy
 from rci_driver.recording import bagmeta, cdrsize, schema
 from rci_driver.recording.items import AddTopic, Item, JointSlots, LoopBatch, Message, Metadata
 from rci_driver.recording.loopcycle import LoopCycleEncoder
@@ -211,9 +212,7 @@ class Recorder:
             return True
         if LOOP_TOPIC not in self._topics:
             self.add_topic(LOOP_TOPIC, LOOP_TYPE, bagmeta.QOS_SENSOR)
-        # a copy through bytes: np.array(copy=True) of this nested dtype is 30x slower
-        copy = np.frombuffer(records.tobytes(), records.dtype)
-        return self._put(LoopBatch(copy))
+        return self._put(LoopBatch(records_copy(records.dtype, records)))
 
     def write_service(self, name: str, request_msg, response_msg, t_ns: int | None = None,
                       service_type: str = "") -> bool:
@@ -349,9 +348,7 @@ class Recorder:
             if item is not None and not isinstance(item, JointSlots):
                 continue  # written in queue order by _handle; the encoder stays the same
             if len(run) > 1:
-                # joined as bytes: np.concatenate of this nested dtype promotes it field by field
-                joined = np.frombuffer(b"".join(b.records.tobytes() for b in run),
-                                       run[0].records.dtype)
+                joined = records_copy(run[0].records.dtype, *(b.records for b in run))
                 times, messages = encoder.encode(joined)
                 at = 0
                 for b in run:

@@ -271,6 +271,7 @@ def test_short_loss_burst_is_survived(sim, robot):
     assert errors(sim) == []
 
 
+@pytest.mark.host_timing  # running ahead takes a host that runs this process in time
 def test_a_callback_that_reads_no_state_runs_ahead_through_stalls(sim, robot):
     """control(reads_state=False): each output is computed and shaped a cycle ahead. Through
     the stream's stalls (lost states) the time is made up by a second call, so the arm follows
@@ -343,6 +344,7 @@ def test_move_l_straight_line(sim, robot):
     assert errors(sim) == []
 
 
+@pytest.mark.host_timing  # a client the host stalls over 20 ms trips a reflex (note, issue 14)
 @pytest.mark.parametrize("model", MODELS)
 def test_move_l_all_models(model):
     with SimProcess(model, extra_args=SIM_ARGS, loss_threshold=LOSS_THRESHOLD) as sim, \
