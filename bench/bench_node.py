@@ -190,7 +190,10 @@ def goals(q0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 ECHO_SECONDS = 30.0  # the echo baseline's length (at most the bench's --seconds)
 
 
-def run_client(model: str, seconds: float, priority: int) -> dict:
+def run_client(model: str, seconds: float, priority: int, spin_us: float | None = None) -> dict:
+    from rci_driver.realtime.loop import LoopConfig
+
+    config = None if spin_us is None else LoopConfig(spin=spin_us * 1e-6)
     with SimProcess(model, loss_threshold=1000) as sim:
         robot = Robot(sim.address, sim.port, sim.client_address, sim.client_port, model=model)
         try:
@@ -202,7 +205,8 @@ def run_client(model: str, seconds: float, priority: int) -> dict:
             responses, moves = [], 0
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
-                control.move_j(robot, qa if moves % 2 == 0 else qb, 0.3, priority=priority)
+                control.move_j(robot, qa if moves % 2 == 0 else qb, 0.3, config=config,
+                               priority=priority)
                 s = robot.last_loop.stats
                 responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
                 moves += 1
@@ -217,7 +221,7 @@ NODE_RATES = {"joint_states_rate": 1000.0, "robot_state_rate": 1000.0, "wrench_r
 
 
 def run_node(model: str, seconds: float, priority: int, recording=None,
-             rates: dict | None = None) -> dict:
+             rates: dict | None = None, spin_us: float | None = None) -> dict:
     """`recording`: a folder for the node's bag (None: recording off); `rates`: the node's
     rate parameters (default NODE_RATES; {} = the node's own defaults)."""
     import rclpy  # noqa: F401 - after the environment is set
@@ -230,7 +234,8 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
 
     rates = NODE_RATES if rates is None else rates
     rig = NodeUnderTest(model, plugins=False, loss_threshold=1000, recording=recording,
-                        params={"realtime.priority": priority, **rates})
+                        params={"realtime.priority": priority, **rates,
+                                **({} if spin_us is None else {"realtime.spin_us": spin_us})})
     rig.start()
     probe = None
     try:
@@ -388,14 +393,18 @@ def main() -> None:
     ap.add_argument("--model", default="xMatePro7")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO of the loop (0: none)")
     ap.add_argument("--hog", action="store_true", help="a busy process competes for the CPUs")
+    ap.add_argument("--spin-us", type=float, default=None,
+                    help="the loops' busy-poll before a state is due (realtime.spin_us; default "
+                         "LoopConfig.spin)")
     args = ap.parse_args()
     h = hog() if args.hog else None
     try:
         s0 = host_steal_s()
-        client = run_client(args.model, args.seconds, args.priority)
+        client = run_client(args.model, args.seconds, args.priority, args.spin_us)
         s1 = host_steal_s()
         with tempfile.TemporaryDirectory(prefix="bench_node_") as bag:
-            node = run_node(args.model, args.seconds, args.priority, recording=bag)
+            node = run_node(args.model, args.seconds, args.priority, recording=bag,
+                            spin_us=args.spin_us)
         s2 = host_steal_s()
     finally:
         if h is not None:

@@ -21,6 +21,15 @@ class LoopConfig:
     late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
     late_limit: int = 20  # consecutive late cycles that make the controller faulty
     late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)
+    # A gap in the commands (the host stalled the loop, states were lost): the robot goes on at
+    # the last command's velocity for `coast_cycles` (the simulator's --coast-cycles), then stops
+    # its target. An answer after a longer gap lands that many cycles of motion ahead of it: a
+    # step, which the servo turns into a velocity reflex at speed (bench_stalls). Over
+    # `max_gap_step` (rad or m, the largest coordinate) the loop sends nothing more and raises
+    # LinkGap; StopMove ends the motion. (A robot's lost-command threshold is usually 10-20
+    # cycles: there bit 19 comes first.)
+    coast_cycles: int = 20
+    max_gap_step: float = 0.005
     # s before the next state is due from which the wait busy-polls instead of sleeping (a
     # halted virtual CPU wakes late; 0 = always sleep). Costs about this share of one core. At
     # real-time priority only with a spin slot (scheduling.SpinClaim), else the loop sleeps.

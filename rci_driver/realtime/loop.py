@@ -77,12 +77,19 @@ from rci_driver.shaping import (
 from rci_driver.spec import RobotSpec
 
 __all__ = ["KIND_OF_CONTROLLER", "CallbackController", "CartesianTarget", "Controller",
-           "CycleStats", "LoopConfig", "LoopPolicy", "MotionEnded", "MotionFinished", "OutputKind",
-           "RealtimeLoop"]
+           "CycleStats", "LoopConfig", "LoopPolicy", "LinkGap", "MotionEnded", "MotionFinished",
+           "OutputKind", "RealtimeLoop"]
 
 
 class MotionEnded(ControlError):
     """The robot left MOVE during control without an error bit (e.g. motors off from outside)."""
+
+
+class LinkGap(ControlError):
+    """A gap in the commands longer than the robot coasts through (LoopConfig.coast_cycles: the
+    host stalled the loop, or states were lost), at a speed at which the answer would be a step
+    over LoopConfig.max_gap_step: no command may follow. StopMove alone ends the motion (not
+    the hold of the last command, which the robot's target has by then left behind)."""
 
 
 class RealtimeLoop:
@@ -395,6 +402,8 @@ class RealtimeLoop:
         elif m.seen_move:
             self._motion_ended()
         m.steps = mid - m.last_id  # > 1 after lost states: the shaper differentiates over them
+        if m.steps > m.max_steps and m.target is not None:  # past the coast, after commands
+            self._gap(m, mid - m.last_id - 1, f"states {m.last_id + 1}..{mid - 1} unanswered")
         m.mid = m.last_id = mid
         if self._next is not None:
             m.controller, self._next = self._next, None
@@ -402,6 +411,26 @@ class RealtimeLoop:
             m.ahead_for(m.controller)  # what the last one computed ahead is not this one's
             m.controller.start(self._view)
         return True
+
+    def _gap(self, m: RunState, gap: int, what: str) -> None:
+        """After `gap` cycles without a command, past the robot's coast: raise LinkGap if the
+        answer would be a step (the cycles past the coast at the last command's velocity) over
+        max_gap_step. `what` says where the gap was."""
+        velocity = getattr(m.shaper, "velocity", None)  # torque commands: none
+        if velocity is None:
+            return
+        cfg = self.config
+        step = (gap - cfg.coast_cycles) * m.cycle * float(np.abs(velocity).max())
+        if step <= cfg.max_gap_step:
+            return
+        self._unanswered(self._state)
+        self._log()
+        raise LinkGap([], self.recent(), message=(
+            f"no command reached the robot for {gap} cycles ({what}: the host stalled this "
+            "process, or the states were lost); past its "
+            f"coast of {cfg.coast_cycles} cycles the robot has stopped its target, and an answer "
+            f"would be a step of {step * 1e3:.1f} mm or mrad, over max_gap_step "
+            f"{cfg.max_gap_step * 1e3:.1f}: the motion is stopped (StopMove)"))
 
     def _motion_ended(self) -> None:
         self._unanswered(self._state)
@@ -440,6 +469,8 @@ class RealtimeLoop:
             shaped = m.shape(out, steps)
             m.target = out
             return shaped
+        except LinkGap:
+            raise
         except ShapingError as e:
             self.stats.refused += 1
             return self._hold_fault(m, e, f"{controller.name}: {e}")
@@ -485,6 +516,9 @@ class RealtimeLoop:
     def _late(self, m: RunState, took: int) -> None:
         """Count a controller that overran its budget; raise when it keeps doing so."""
         cfg = self.config
+        if took > m.coast_ns:  # stalled past the robot's coast between the state and its answer
+            self._gap(m, int(took * 1e-9 / m.cycle), f"the answer to state {m.mid} not ready "
+                      f"until {took * 1e-6:.1f} ms after it")
         self.stats.late += 1
         m.late_run += 1
         m.late_ns += took

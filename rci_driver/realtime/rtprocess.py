@@ -27,7 +27,7 @@ from rci_driver.client.link import UdpLink
 from rci_driver.errors import ControlError, NotConnected
 from rci_driver.numeric import latency_percentiles
 from rci_driver.realtime.hold import answer_held
-from rci_driver.realtime.loop import Controller, LoopConfig, MotionEnded, RealtimeLoop
+from rci_driver.realtime.loop import Controller, LinkGap, LoopConfig, MotionEnded, RealtimeLoop
 from rci_driver.realtime.messages import (
     Event,
     Failed,
@@ -219,8 +219,11 @@ class _Child:
         name = controller.name
         event: Finished | Failed = Finished(name)
         self._running = True
+        hold = True
         try:
             self.loop.run(controller)
+        except LinkGap as e:  # the robot's target has stopped: StopMove alone ends the motion
+            event, hold = Failed(name, str(e), robot_side=True), False
         except MotionEnded as e:
             event = Failed(name, str(e), robot_side=True)
         except ControlError as e:
@@ -233,7 +236,8 @@ class _Child:
         self._publish_stats()
         self._set(moving=0, fault=event.text.encode()[:255])
         self._send(event)
-        self._hold_until_stopped(self.loop)
+        if hold:
+            self._hold_until_stopped(self.loop)
 
     def _hold_until_stopped(self, loop: RealtimeLoop, limit: float = 2.0) -> None:
         """After a motion ended (at rest), answer each state with the last command until the

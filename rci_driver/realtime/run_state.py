@@ -17,7 +17,7 @@ class RunState:
     __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
                  "lost_ns", "late_budget_ns", "behind_ns", "t_state", "last_id", "mid", "steps",
                  "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed",
-                 "ahead_ok", "ahead", "ready")
+                 "ahead_ok", "ahead", "ready", "max_steps", "coast_ns")
 
     def __init__(self, controller: Controller, shaper, cfg: LoopConfig, cycle: float,
                  spinning: bool, joints_by_struct: bool, last_id: int) -> None:
@@ -34,6 +34,8 @@ class RunState:
         self.lost_ns = cfg.lost_timeout * 1e9
         self.late_budget_ns = cfg.late_budget * 1e9
         self.behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued
+        self.max_steps = cfg.coast_cycles + 1  # more ids from one answer to the next: a gap
+        self.coast_ns = cfg.coast_cycles * cycle * 1e9  # a later answer: a gap as well
         self.t_state = time.perf_counter_ns()
         self.last_id = last_id
         self.mid = self.last_id

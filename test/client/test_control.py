@@ -467,3 +467,51 @@ def test_streamer_refuses_bad_targets(sim, robot):
     bad[1] = math.radians(150)
     with pytest.raises(ArgumentError, match=r"q\[1\]"):
         stream.set_target(bad)
+
+
+def _wave_with_a_state_loss(sim, robot, lost: int, config: LoopConfig | None,
+                            peak: float = 1.2):
+    """Joint 1 on a 2 s cosine, `peak` rad/s at its peak; there `lost` states in a row are lost
+    on the way (the simulator coasts 20 cycles without a command, then stops its target)."""
+    q0 = robot.read_state().q.copy()
+    amp = np.zeros(robot.spec.n)
+    amp[0] = peak * 2.0 / math.pi
+    clock = [0.0, False]
+
+    def wave(state, dt):
+        clock[0] += dt
+        if clock[0] >= 1.0 and not clock[1]:
+            clock[1] = True
+            sim.control.loss_burst(lost, direction="state")
+        q = q0 + amp * (1 - math.cos(math.pi * min(clock[0], 2.0) / 2.0))
+        return MotionFinished(q) if clock[0] >= 2.0 else q
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, wave, config=config, priority=PRIO, reads_state=False)
+
+
+def test_a_gap_past_the_coast_at_speed_ends_the_motion_with_no_reflex(sim, robot):
+    """60 states lost at 1.2 rad/s: the loop does not answer after the gap (its answer would be
+    a step of about 48 mrad from where the robot's target stopped), says why, and StopMove ends
+    the motion; the robot raises nothing. The next test is the same gap with the rule off."""
+    from rci_driver.realtime.loop import LinkGap
+
+    with pytest.raises(LinkGap, match=r"for \d+ cycles .* coast of 20 cycles .* step of "):
+        _wave_with_a_state_loss(sim, robot, 60, None)
+    assert errors(sim) == []
+    assert wire.RobotMode(robot.read_state().robot_mode) != wire.RobotMode.MOVE
+
+
+def test_without_the_gap_rule_the_same_gap_trips_a_reflex(sim, robot):
+    """The negative control of the test above: answering after the gap commands a step."""
+    with pytest.raises(ControlError, match="VelocityLimitsViolation"):
+        _wave_with_a_state_loss(sim, robot, 60, LoopConfig(max_gap_step=1000.0))
+
+
+def test_a_gap_within_the_coast_or_at_a_crawl_is_ridden_out(sim, robot):
+    """15 states lost at 1.2 rad/s (inside the coast), then 60 at 0.05 rad/s (a 2 mrad step):
+    both answered where the wave is by then, with no reflex."""
+    _wave_with_a_state_loss(sim, robot, 15, None)
+    assert errors(sim) == []
+    _wave_with_a_state_loss(sim, robot, 60, None, peak=0.05)
+    assert errors(sim) == []
