@@ -216,9 +216,20 @@ def test_state_topic_counts_match_what_the_node_reported(session):
     assert abs(links - len(diags)) <= 1, (links, len(diags))
     js = session.messages[f"{NS}/joint_states"]
     duration = (js[-1][0] - js[0][0]) * 1e-9
-    # decimated to its 250 Hz, never more; how close it keeps to it under load is bench_node's
-    # to measure (a host that stalls the node makes it publish the newest due state, fewer)
-    assert 0.5 * 250 * duration <= len(js) <= 1.05 * 250 * duration + 2
+    # decimated to its 250 Hz, never more: each message's state (its stamp is the state's
+    # receive time, as /rci/loop's log time) is at least 4 states after the one before
+    loop_t = np.array([t for t, _m in session.messages["/rci/loop"]])
+    loop_id = np.array([m.message_id for _t, m in session.messages["/rci/loop"]])
+    stamps = np.array([stamp_ns(m) for _t, m in js])
+    at = np.clip(np.searchsorted(loop_t, stamps), 1, len(loop_t) - 1)
+    at -= np.abs(loop_t[at - 1] - stamps) < np.abs(loop_t[at] - stamps)
+    assert np.abs(loop_t[at] - stamps).max() < 5_000  # ns: every message is one recorded state
+    steps = np.diff(loop_id[at])
+    assert steps.min() >= 4, np.bincount(steps)[:8]
+    # how close to 250 Hz it keeps under load is bench_node's to measure (a host that stalls the
+    # node makes it publish the newest due state, fewer: a fresh-clone CI with 165 s of steal
+    # published 49 %); this floor says it kept publishing
+    assert 0.2 * 250 * duration <= len(js)
 
 
 def test_latched_topics(session):
