@@ -490,6 +490,7 @@ def _wave_with_a_state_loss(sim, robot, lost: int, config: LoopConfig | None,
     control.control(robot, wave, config=config, priority=PRIO, reads_state=False)
 
 
+@pytest.mark.host_timing  # a host stall on top of the gap is another gap
 def test_a_gap_past_the_coast_at_speed_ends_the_motion_with_no_reflex(sim, robot):
     """60 states lost at 1.2 rad/s: the loop does not answer after the gap (its answer would be
     a step of about 48 mrad from where the robot's target stopped), says why, and StopMove ends
@@ -502,12 +503,14 @@ def test_a_gap_past_the_coast_at_speed_ends_the_motion_with_no_reflex(sim, robot
     assert wire.RobotMode(robot.read_state().robot_mode) != wire.RobotMode.MOVE
 
 
+@pytest.mark.host_timing  # a host stall on top of the gap is another gap
 def test_without_the_gap_rule_the_same_gap_trips_a_reflex(sim, robot):
     """The negative control of the test above: answering after the gap commands a step."""
     with pytest.raises(ControlError, match="VelocityLimitsViolation"):
         _wave_with_a_state_loss(sim, robot, 60, LoopConfig(max_gap_step=1000.0))
 
 
+@pytest.mark.host_timing  # a host stall on top of the gap is another gap
 def test_a_gap_within_the_coast_or_at_a_crawl_is_ridden_out(sim, robot):
     """15 states lost at 1.2 rad/s (inside the coast), then 60 at 0.05 rad/s (a 2 mrad step):
     both answered where the wave is by then, with no reflex."""

@@ -32,7 +32,7 @@ from fuzz_support import (
     split_stream,
     state_problem,
 )
-from helpers import connect_robot, loopback_address, sim_fixture
+from helpers import connect_robot, loopback_address, poll_until, sim_fixture
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from raw_server import RawServer
@@ -216,10 +216,16 @@ def test_sim_never_runs_spoofed_or_mutated_commands_during_motion(sim, client):
                 evil["message_id"] = mid + 1 + rng.randrange(10**6)
                 client.udp.sendto(wire.encode(evil), (sim.address, sim.port))
             sent[kind] += 1
-        st_ = sim.control.status()
+        # every datagram counted: a stalled simulator drains its socket up to a cycle's deadline
+        # and may answer this status before the last few (a fresh-clone CI: 398 of 400)
+        def counted():
+            st = sim.control.status()
+            d = delta(st["counters"], before)
+            return st if all(d.get(k, 0) == v for k, v in sent.items()) else None
+
+        st_ = poll_until(counted, 2.0, "the simulator counting every datagram sent",
+                         detail=lambda: delta(sim.control.status()["counters"], before))
         d = delta(st_["counters"], before)
-        for k, v in sent.items():
-            assert d.get(k, 0) == v, (k, d)
         assert st_["errors"] == [] and st_["moving"], st_["last_error"]
         np.testing.assert_allclose(st_["q"], q0, atol=1e-3)
         # and the holds ran (the run is not vacuous): most cycles, by a margin a stalled host

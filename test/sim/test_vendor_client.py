@@ -234,6 +234,7 @@ def test_hand_guiding_with_state_hiccups(model_sim):
     assert np.abs(np.array(st["q"]) - q0).max() > 1e-3
 
 
+@pytest.mark.host_timing  # which reflex, and after which stall, is the host's to decide
 def test_first_per_id_trips_a_reflex_on_the_same_run():
     """Negative control: the same vendor run under the earlier rule (first command per id
     wins, derivatives over ids) stops with a reflex at the first stall: a discontinuity when
