@@ -79,3 +79,14 @@ class ControlError(RciError):
         else:
             text = message or "control stopped (no error bit set)"
         super().__init__(text)
+
+
+class MotionEnded(ControlError):
+    """The robot left MOVE during control without an error bit (e.g. motors off from outside)."""
+
+
+class LinkGap(ControlError):
+    """A gap in the commands longer than the robot coasts through (LoopConfig.coast_cycles: the
+    host stalled the loop, or states were lost), at a speed at which the answer would be a step
+    over LoopConfig.max_gap_step: no command may follow. StopMove alone ends the motion (not
+    the hold of the last command, which the robot's target has by then left behind)."""

@@ -55,7 +55,7 @@ from collections.abc import Callable
 import numpy as np
 
 from rci_driver import protocol as wire
-from rci_driver.errors import ControlError, NotConnected
+from rci_driver.errors import ControlError, LinkGap, MotionEnded, NotConnected
 from rci_driver.realtime.config import LoopConfig, LoopPolicy
 from rci_driver.realtime.controller import (
     KIND_OF_CONTROLLER,
@@ -77,19 +77,7 @@ from rci_driver.shaping import (
 from rci_driver.spec import RobotSpec
 
 __all__ = ["KIND_OF_CONTROLLER", "CallbackController", "CartesianTarget", "Controller",
-           "CycleStats", "LoopConfig", "LoopPolicy", "LinkGap", "MotionEnded", "MotionFinished",
-           "OutputKind", "RealtimeLoop"]
-
-
-class MotionEnded(ControlError):
-    """The robot left MOVE during control without an error bit (e.g. motors off from outside)."""
-
-
-class LinkGap(ControlError):
-    """A gap in the commands longer than the robot coasts through (LoopConfig.coast_cycles: the
-    host stalled the loop, or states were lost), at a speed at which the answer would be a step
-    over LoopConfig.max_gap_step: no command may follow. StopMove alone ends the motion (not
-    the hold of the last command, which the robot's target has by then left behind)."""
+           "CycleStats", "LoopConfig", "LoopPolicy", "MotionFinished", "OutputKind", "RealtimeLoop"]
 
 
 class RealtimeLoop:
@@ -464,8 +452,12 @@ class RealtimeLoop:
                     raise TypeError("a Cartesian output is a 4x4 pose or CartesianTarget(pose, "
                                     f"elbow), not a {type(out).__name__}")
                 out, m.psi = out
-            if now:
-                self._timed(m, time.perf_counter_ns() - m.t_state)
+            if now:  # the answer waited on the controller: a stall here is a gap in the commands
+                took = time.perf_counter_ns() - m.t_state
+                if took > m.coast_ns:
+                    self._gap(m, int(took * 1e-9 / m.cycle), f"the answer to state {m.mid} not "
+                              f"ready until {took * 1e-6:.1f} ms after it")
+                self._timed(m, took)
             shaped = m.shape(out, steps)
             m.target = out
             return shaped
@@ -516,9 +508,6 @@ class RealtimeLoop:
     def _late(self, m: RunState, took: int) -> None:
         """Count a controller that overran its budget; raise when it keeps doing so."""
         cfg = self.config
-        if took > m.coast_ns:  # stalled past the robot's coast between the state and its answer
-            self._gap(m, int(took * 1e-9 / m.cycle), f"the answer to state {m.mid} not ready "
-                      f"until {took * 1e-6:.1f} ms after it")
         self.stats.late += 1
         m.late_run += 1
         m.late_ns += took

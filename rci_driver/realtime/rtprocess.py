@@ -24,10 +24,10 @@ import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.client.link import UdpLink
-from rci_driver.errors import ControlError, NotConnected
+from rci_driver.errors import ControlError, LinkGap, MotionEnded, NotConnected
 from rci_driver.numeric import latency_percentiles
 from rci_driver.realtime.hold import answer_held
-from rci_driver.realtime.loop import Controller, LinkGap, LoopConfig, MotionEnded, RealtimeLoop
+from rci_driver.realtime.loop import Controller, LoopConfig, RealtimeLoop
 from rci_driver.realtime.messages import (
     Event,
     Failed,

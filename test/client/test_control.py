@@ -495,7 +495,7 @@ def test_a_gap_past_the_coast_at_speed_ends_the_motion_with_no_reflex(sim, robot
     """60 states lost at 1.2 rad/s: the loop does not answer after the gap (its answer would be
     a step of about 48 mrad from where the robot's target stopped), says why, and StopMove ends
     the motion; the robot raises nothing. The next test is the same gap with the rule off."""
-    from rci_driver.realtime.loop import LinkGap
+    from rci_driver.errors import LinkGap
 
     with pytest.raises(LinkGap, match=r"for \d+ cycles .* coast of 20 cycles .* step of "):
         _wave_with_a_state_loss(sim, robot, 60, None)

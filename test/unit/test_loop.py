@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 
 from rci_driver import protocol as wire
-from rci_driver.errors import ControlError
+from rci_driver.errors import ControlError, MotionEnded
 from rci_driver.realtime.loop import (
     CallbackController,
     CartesianTarget,
     LoopConfig,
     LoopPolicy,
-    MotionEnded,
     MotionFinished,
     OutputKind,
     RealtimeLoop,
