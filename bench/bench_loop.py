@@ -64,8 +64,20 @@ def sim_figures(sim: SimProcess) -> dict:
             "interval": s["timing_us"]["send_interval"]}
 
 
+def recovered(robot: Robot) -> None:
+    """Before a phase: clear a reflex the last one left (a run of lost cycles over the
+    simulator's threshold trips one; the echo answers but never reads error bits), so that the
+    next phase still runs; say which."""
+    names = robot.read_state().error_names
+    if names:
+        print(f"       the previous phase left the robot in a reflex ({', '.join(names)}): "
+              "automatic error recovery")
+        robot.automatic_error_recovery()
+
+
 def run_baseline(robot: Robot, seconds: float, priority: int) -> np.ndarray:
     """Echo client: the cheapest possible answer to each state."""
+    recovered(robot)
     udp = robot.udp
     state = wire.new_state()
     cmd = wire.new_command()
@@ -108,6 +120,7 @@ def run_driver(robot: Robot, seconds: float, priority: int,
         q = q0 + amp * (1 - np.cos(2 * np.pi * f * clock[0]))
         return MotionFinished(q0) if clock[0] >= seconds else q
 
+    recovered(robot)
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)
     try:
         config = LoopConfig() if spin is None else LoopConfig(spin=spin)

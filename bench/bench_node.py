@@ -226,8 +226,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
     rate parameters (default NODE_RATES; {} = the node's own defaults)."""
     import rclpy  # noqa: F401 - after the environment is set
     from diagnostic_msgs.msg import DiagnosticArray
-    from node_harness import NodeUnderTest
-    from rclpy.action import ActionClient
+    from node_harness import NodeUnderTest, action_client
 
     from rci_msgs.action import MoveJoints
     from rci_msgs.msg import LinkStatistics
@@ -262,7 +261,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         # moving: MoveJoints back and forth
         q0 = np.array(rig.sim.control.status()["q"])
         qa, qb = goals(q0)
-        client = ActionClient(rig.client, MoveJoints, f"{rig.node_name}/move_joints")
+        client = action_client(rig.client, MoveJoints, f"{rig.node_name}/move_joints")
         assert client.wait_for_server(10.0)
         rig.sim.control.reset_counters()
         probe.clear()

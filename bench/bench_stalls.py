@@ -73,7 +73,8 @@ def child(runs: int, coast: int, gap_step: float) -> None:
 def run(stall_ms: float, runs: int, coast: int, gap_step: float) -> list[dict]:
     proc = subprocess.Popen([sys.executable, __file__, "--child", str(runs), "--coast",
                              str(coast), "--gap-steps", str(gap_step)],
-                            stdout=subprocess.PIPE, text=True, env=dict(os.environ, **ros_env()))
+                            stdout=subprocess.PIPE, text=True,
+                            env=ros_env())  # no ROS in the child: for RCI_DRIVER_LOOPBACK_ONLY
     pid = json.loads(proc.stdout.readline())["pid"]
     results: list[dict] = []
     os.set_blocking(proc.stdout.fileno(), False)

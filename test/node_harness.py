@@ -245,9 +245,10 @@ class NodeUnderTest:
                     self.proc.wait(5)
             rc = self.proc.returncode
         if getattr(self, "executor", None) is not None:
-            self.executor.shutdown(5.0)
-            self._spin.join(5.0)
-            self.client.destroy_node()
+            self.executor.shutdown(30.0)
+            self._spin.join(30.0)
+            if not self._spin.is_alive():  # else left to the process's end: destroying its
+                self.client.destroy_node()  # entities under a spinning executor raises there
             self.executor = None
         if self.sim is not None:
             self.sim.stop()
@@ -267,12 +268,10 @@ class NodeUnderTest:
 
     def action_client(self, action_type, name: str):
         """One action client per action for the rig's life (see service_client)."""
-        from rclpy.action import ActionClient
-
         key = (action_type, name)
         if key not in self._clients:
             full = name if name.startswith("/") else f"{self.node_name}/{name}"
-            self._clients[key] = ActionClient(self.client, action_type, full)
+            self._clients[key] = action_client(self.client, action_type, full)
         return self._clients[key]
 
     def call(self, srv_type, name: str, /, request=None, timeout: float = 15.0, **fields):
@@ -311,6 +310,45 @@ def format_param(v) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ",".join(format_param(x) for x in v) + "]"
     return repr(v)
+
+
+_ACTION_CLIENT = None
+
+
+def action_client(node, action_type, name: str):
+    """An rclpy ActionClient whose requests may be sent from a thread other than the one that
+    spins it (as every test and bench here does). rclpy 7.1.6's own registers a request's
+    sequence number only after sending it, so a response taken by the executor in between is
+    dropped ("Ignoring unexpected goal response") and the future never completes
+    (ros2/rclpy#1123, fixed upstream by #1308 after this version). Here a lock spans the send
+    and the registration, and the executor's take of responses."""
+    global _ACTION_CLIENT
+    if _ACTION_CLIENT is None:
+        from rclpy.action import ActionClient
+
+        class RaceFreeActionClient(ActionClient):
+            def __init__(self, *args, **kwargs) -> None:
+                self._requests = threading.RLock()
+                super().__init__(*args, **kwargs)
+
+            def take_data(self):
+                with self._requests:
+                    return super().take_data()
+
+            def send_goal_async(self, *args, **kwargs):
+                with self._requests:
+                    return super().send_goal_async(*args, **kwargs)
+
+            def _cancel_goal_async(self, goal_handle):
+                with self._requests:
+                    return super()._cancel_goal_async(goal_handle)
+
+            def _get_result_async(self, goal_handle):
+                with self._requests:
+                    return super()._get_result_async(goal_handle)
+
+        _ACTION_CLIENT = RaceFreeActionClient
+    return _ACTION_CLIENT(node, action_type, name)
 
 
 def wait_future(fut, timeout: float, what: str = "future"):

@@ -44,6 +44,7 @@ class RawClient:
         self._cid = 0
         self.state = wire.new_state()
         self._buf = bytearray(4096)
+        self.strays = 0  # datagrams from another address (recv_state)
         if connect:
             self.connect()
 
@@ -87,9 +88,20 @@ class RawClient:
     # -- UDP -------------------------------------------------------------------------------------
 
     def recv_state(self, timeout: float = 1.0) -> np.ndarray:
-        self.udp.settimeout(timeout)
-        n, addr = self.udp.recvfrom_into(self._buf)
-        assert addr == (self.sim.address, self.sim.port), addr
+        """The next state from this simulator. A datagram from another address is passed over
+        and counted in `strays`, as the driver's own link does: on a loaded host a simulator of
+        an earlier test may still be streaming to the port this client was given."""
+        deadline = time.monotonic() + timeout
+        expected = (self.sim.address, self.sim.port)
+        while True:
+            self.udp.settimeout(max(deadline - time.monotonic(), 1e-4))
+            n, addr = self.udp.recvfrom_into(self._buf)
+            if addr == expected:
+                break
+            self.strays += 1
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"only strays ({self.strays}, the last from {addr}) in "
+                                   f"{timeout} s")
         wire.decode_state(memoryview(self._buf)[:n], out=self.state)
         return self.state
 

@@ -6,10 +6,13 @@ velocities, linear otherwise (as ros2_control's joint_trajectory_controller) —
 to a new instance of this plugin as typed data (knot times and polynomial coefficients). Each
 cycle evaluates it at t = (message_id - m0) * cycle: time comes from the robot's own cycle count,
 so it keeps to time across lost states, and the node can compute the same desired value for
-every recorded state (tolerances, feedback). Before t = 0 the start knot moves on with its
-velocity and acceleration; after the last knot the last position is held. Without a spline (a plain
-switch_controller, or a goal's first step) it holds the position measured at its start.
-The output goes through the loop's shaper like every joint command.
+every recorded state (tolerances, feedback). The plugin counts that message_id itself (the
+start state's, plus the cycles in each dt), so it does not read the state (reads_state =
+False) and the loop runs it a cycle ahead: the answer to a state is then only its send.
+Before t = 0 the start knot moves on with its velocity and acceleration; after the last knot
+the last position is held. Without a spline (a plain switch_controller, or a goal's first
+step) it holds the position measured at its start. The output goes through the loop's shaper
+like every joint command.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.controllers.base import ControllerPlugin, ParameterSpec
+from rci_driver.motion import cycles_of
 from rci_driver.realtime.loop import OutputKind
 
 ORDER = 6  # coefficients per segment (quintic); lower orders leave the top ones zero
@@ -123,6 +127,7 @@ class JointTrajectory(ControllerPlugin):
     controller_mode = wire.ControllerMode.JOINT_POSITION
     motion_mode = wire.StartMotionMode.JOINT_POSITION
     kind = OutputKind.JOINT
+    reads_state = False  # the spline in the robot's cycles, counted from dt: run a cycle ahead
     parameters = {
         "start_tolerance": ParameterSpec(float, 0.05, 1e-4, 1.0, "largest distance of a "
                                          "trajectory's point at time 0 from the measured "
@@ -145,6 +150,7 @@ class JointTrajectory(ControllerPlugin):
         self._m0 = int(params.get("spline_m0", 0))
         self._cycle = spec.cycle_time
         self._k = 0
+        self._mid = 0  # the message_id of the state the last output answered (or start's)
         self._q = np.zeros(spec.n)
         self._end = None if t is None else Spline(np.asarray(self._t), self._c).end()
         n = spec.n
@@ -154,11 +160,13 @@ class JointTrajectory(ControllerPlugin):
     def start(self, state) -> None:
         self._q[:] = state.q
         self._k = 0
+        self._mid = int(state.message_id)
 
     def update(self, state, dt):
+        self._mid += cycles_of(dt, self._cycle)  # dt: since the state the last output answered
         if self._c is None:
             return self._q
-        t = (state.message_id - self._m0) * self._cycle
+        t = (self._mid - self._m0) * self._cycle
         knots = self._t
         if t >= knots[-1]:
             return self._end

@@ -40,6 +40,7 @@ class Inputs:
     hardware_id: str = ""
     published: dict = field(default_factory=dict)  # messages published per state topic
     skipped: dict = field(default_factory=dict)  # due states not published (publisher behind)
+    drained: int = 0  # states the publisher has read from the real-time child's log
     recording: dict | None = None  # SessionBag.status(); None: no recording status
 
 
@@ -104,6 +105,8 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "rejected sources": int(st["udp_rejected"]),  # spoofed: not the controller's
             "malformed datagrams": int(st["udp_malformed"]),  # from it, but not a RobotState
             "states received": int(st["udp_received"]),
+            # states the publisher has read (what its published and skipped are counted over)
+            "states read by the publisher": inp.drained,
             "tcp connected": inp.tcp_connected, "tcp requests": inp.tcp_requests,
             **{f"published {k}": v for k, v in inp.published.items()},
             # due states the publisher passed over for a newer one (it could not keep up)

@@ -317,7 +317,8 @@ class Driver:
             last_drop=self.last_drop, tcp_connected=self.robot.tcp.connected,
             tcp_requests=self.robot.tcp.last_command_id,
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
-            published=dict(p.published), skipped=dict(p.skipped), recording=self.bag.status())
+            published=dict(p.published), skipped=dict(p.skipped), drained=p.drained,
+            recording=self.bag.status())
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))
         ls = LinkStatistics()

@@ -85,6 +85,7 @@ class StatePublisher:
         self._errors_seen = False
         self.published = dict.fromkeys(self._last_id, 0)
         self.skipped = dict.fromkeys(self._last_id, 0)  # due states not published (behind)
+        self.drained = 0  # states read from the ring while publishing (what the two count over)
         # (state, stamp) with a joint_states message, at most tf_rate (TF), on the same grid
         self.on_joint_states = None
         self._last_tf_id = -(10**9)
@@ -206,6 +207,7 @@ class StatePublisher:
             if not len(records):
                 break
             states = records["state"]
+            self.drained += len(states)
             newest = states[-1]
             self._newest = (int(newest["message_id"]), float(records["t_recv"][-1]))
             self._modes_and_errors(states)

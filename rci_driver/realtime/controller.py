@@ -65,7 +65,8 @@ class Controller:
     reads_state = True
 
     def start(self, state: wire.RobotState) -> None:
-        """Called once with the first state, before the first update."""
+        """Called once before the first update, with the state before the first it answers
+        (the first update's dt is the time since this state)."""
 
     def update(self, state: wire.RobotState, dt: float):
         raise NotImplementedError

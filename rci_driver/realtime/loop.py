@@ -194,8 +194,9 @@ class RealtimeLoop:
             self.packing.pack(cmd["tau_c"], shaped)
 
     def replace(self, controller: Controller) -> None:
-        """Hand over to `controller` at the next cycle, seeded from the measured state and
-        through the same shaper (so no jump). It must produce the same kind of output."""
+        """Hand over to `controller` after the next send: started with the state that send
+        answered, it answers the ones after, through the same shaper (so no jump). It must
+        produce the same kind of output."""
         if self.controller is not None and controller.kind is not self.controller.kind:
             raise ValueError(f"{controller.name} outputs {controller.kind.value}, the running "
                              f"{self.controller.name} outputs {self.controller.kind.value}")
@@ -316,6 +317,8 @@ class RealtimeLoop:
                 fill(m.kind, shaped, m.psi, m.mid)
                 send(command)
             account(m, shaped)
+            if self._next is not None:
+                self._hand_over(m)
             if m.finishing:
                 if shaper.at_rest():
                     break
@@ -376,7 +379,7 @@ class RealtimeLoop:
     def _decide(self, m: RunState) -> bool:
         """Whether the state just received is answered: an error bit raises ControlError, a
         duplicated or reordered one is passed over, the robot leaving MOVE raises MotionEnded.
-        Sets the cycle's id and steps, and hands over to a replacing controller."""
+        Sets the cycle's id and steps."""
         probe = self._probe
         if probe.has_errors():
             self._check_errors()
@@ -393,12 +396,16 @@ class RealtimeLoop:
         if m.steps > m.max_steps and m.target is not None:  # past the coast, after commands
             self._gap(m, mid - m.last_id - 1, f"states {m.last_id + 1}..{mid - 1} unanswered")
         m.mid = m.last_id = mid
-        if self._next is not None:
-            m.controller, self._next = self._next, None
-            self.controller = m.controller
-            m.ahead_for(m.controller)  # what the last one computed ahead is not this one's
-            m.controller.start(self._view)
         return True
+
+    def _hand_over(self, m: RunState) -> None:
+        """After a send: the replacing controller takes over, started with the state just
+        answered (as the first one is started with a state it does not answer), so that each
+        update's dt is the time since the state the last output answered, or since start."""
+        m.controller, self._next = self._next, None
+        self.controller = m.controller
+        m.ahead_for(m.controller)  # what the last one computed ahead is not this one's
+        m.controller.start(self._view)
 
     def _gap(self, m: RunState, gap: int, what: str) -> None:
         """After `gap` cycles without a command, past the robot's coast: raise LinkGap if the

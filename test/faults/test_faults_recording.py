@@ -29,12 +29,20 @@ from fault_support import (  # noqa: E402
 from rci_driver.recording import bagread  # noqa: E402
 
 
+def run_for(rig, commands: int) -> None:
+    """The scenario's motion between events: until the simulator has executed `commands` more
+    commands (a wall-clock wait gives a host that stalls the simulator fewer)."""
+    start = status(rig)["counters"]["commands_executed"]
+    wait_for(lambda s: s["counters"]["commands_executed"] >= start + commands, rig, timeout=30.0,
+             what=f"{commands} commands executed")
+
+
 def test_the_bag_keeps_every_state_around_faults(tmp_path):
     rig = make_rig(recording=tmp_path)
     try:
         reset(rig)
         switch(rig, "test_sine")
-        time.sleep(0.5)  # the scenario: the bag holds half a second of motion before the faults
+        run_for(rig, 500)  # the scenario: the bag holds half a second of motion before the faults
         t_first = time.time()
         mark = rig.controller_state.mark()
         rig.sim.control.loss_burst(LOSS_THRESHOLD * 3, direction="command")
@@ -43,12 +51,12 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
         rig.sim.control.loss_burst(30, direction="state")  # lost on the way: not recorded
         wait_for(lambda s: s["faults"]["state"]["burst_remaining"] == 0, rig,
                  what="the state burst's end")
-        time.sleep(0.3)  # the scenario: the motion runs on between the faults
+        run_for(rig, 300)  # the scenario: the motion runs on between the faults
         connections = status(rig)["counters"]["tcp_connections"]
         rig.sim.control.drop_tcp()
         wait_for(lambda s: s["counters"]["tcp_connections"] > connections, rig,
                  what="the node's new TCP connection")
-        time.sleep(0.5)  # as above
+        run_for(rig, 500)  # as above
         mark = rig.controller_state.mark()
         rig.sim.control.estop("ESTOP")
         failed_state(rig, "test_sine", after=mark)
@@ -73,9 +81,11 @@ def test_the_bag_keeps_every_state_around_faults(tmp_path):
     not_sent = st["faults"]["state"]["dropped"] + st["counters"]["states_paused"]
     gaps = [(int(a), int(b - a - 1)) for a, b in zip(ids[:-1], ids[1:]) if b - a > 1]
     assert missing <= not_sent, (missing, not_sent, gaps)  # the rest arrived, and all of it is here
-    # the burst and the pause are real gaps (the 0.4 s pause: 400 cycles, fewer when the host
-    # stalls the simulator, which then skips cycles: 274 in a CI run)
-    assert missing >= 30 + 200, missing
+    # the burst and the pause are real gaps, as long as the simulator says: nothing stands in
+    # for what was not sent (the 0.4 s pause is 400 cycles, fewer when the host stalls the
+    # simulator, which then skips cycles: 274 and 185 in two CI runs)
+    assert st["faults"]["state"]["dropped"] >= 30 and st["counters"]["states_paused"] > 0, st
+    assert missing == not_sent, (missing, not_sent, gaps)
     bit19 = cycles["errors"][:, 19]
     assert bit19.any() and not bit19[-100:].any()  # the fault, and the recovery after it
     after = cycles["t"] > t_last

@@ -18,7 +18,7 @@ import threading
 import numpy as np
 import pytest
 from helpers import REPO, poll_until, ros_env
-from node_harness import wait_future
+from node_harness import action_client, wait_future
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("control_msgs")
@@ -26,7 +26,6 @@ pytest.importorskip("control_msgs")
 from action_msgs.msg import GoalStatus  # noqa: E402
 from builtin_interfaces.msg import Duration  # noqa: E402
 from control_msgs.action import FollowJointTrajectory as FJT  # noqa: E402
-from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -151,7 +150,7 @@ def trajectory(names, q0, j: int, delta: float, T: float) -> FJT.Goal:
 
 
 def send(node, ns: str, goal: FJT.Goal):
-    client = ActionClient(node, FJT, f"{ns}/{ACTION}")
+    client = action_client(node, FJT, f"{ns}/{ACTION}")
     assert client.wait_for_server(20.0), f"{ns}/{ACTION}"
     handle = wait_future(client.send_goal_async(goal), 10.0, f"{ns} goal")
     assert handle.accepted

@@ -151,12 +151,16 @@ def test_spline_meets_its_points_and_the_plugin_evaluates_it_the_same():
     plugin = JointTrajectory(spec, {**s6.as_params(1000)}, None)
 
     class State:
-        message_id = 0
+        message_id = 983
         q = p6[0]
     plugin.start(State)
+    # The loop's calls: each dt the time since the state the last output answered (7 cycles
+    # here), the state given the last one received (running ahead). The plugin counts its
+    # message_id from start's and dt, never from the state it is given.
+    State.message_id = -1
+    assert plugin.reads_state is False
     for mid in range(990, 2600, 7):
-        State.message_id = mid
-        out = plugin.update(State, 1e-3)
+        out = plugin.update(State, 7e-3)
         np.testing.assert_allclose(out, s6.sample((mid - 1000) * 1e-3)[0][0], atol=1e-12)
 
 

@@ -40,6 +40,17 @@ LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 rig = rig_fixture(params={"realtime.priority": 0, **RATES}, plugins=False)
 
 
+def link_counts(diag) -> dict[str, int] | None:
+    """The publisher's counters in the link's diagnostics status (states read by the
+    publisher, published <topic>, skipped <topic>); None when the message has none."""
+    for s in diag.status:
+        if s.name == "rci_driver: link":
+            values = {kv.key: kv.value for kv in s.values}
+            return {k: int(v) for k, v in values.items() if k == "states read by the publisher"
+                    or k.startswith(("published ", "skipped "))}
+    return None
+
+
 def pose(xyz=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
     from geometry_msgs.msg import Pose
 
@@ -61,16 +72,29 @@ def test_state_topics_content_and_rate(rig):
         "wrench_fc": rig.record(WrenchStamped, "/wrench_fc"),
         "tcp_pose": rig.record(PoseStamped, "/tcp_pose"),
     }
+    diag = rig.record(DiagnosticArray, "/diagnostics")
     for r in topics.values():
         r.wait(timeout=10.0)
+    before = link_counts(diag.wait(lambda d: link_counts(d) is not None, timeout=10.0))
     for r in topics.values():
         r.clear()
     time.sleep(2.0)  # the measuring window of the rates
     st = status(rig)
     counts = {k: len(r.messages) for k, r in topics.items()}
+    after = link_counts(diag.wait(lambda d: link_counts(d) is not None, timeout=10.0,
+                                  after=len(diag.messages)))
+    states = after["states read by the publisher"] - before["states read by the publisher"]
     for name, rate in (("joint_states", 250), ("robot_state", 100), ("wrench", 50),
-                       ("wrench_fc", 50), ("tcp_pose", 20)):
-        assert 0.4 * rate * 2 <= counts[name] <= 1.2 * rate * 2, (name, counts)
+                       ("tcp_pose", 20)):
+        # every due state (each 1000 / rate-th) published or, behind, counted as skipped:
+        # exact in states whatever the host does to the window's wall time
+        due = (after[f"published {name}"] + after[f"skipped {name}"]
+               - before[f"published {name}"] - before[f"skipped {name}"])
+        assert abs(due - states * rate / 1000) <= 2 + 0.02 * due, (name, due, states)
+        # in wall time: never over the rate; at least a share of it (a fresh-clone CI with
+        # 848 s of host steal received 38 % of 250 Hz): it kept publishing
+        assert 0.2 * rate * 2 <= counts[name] <= 1.2 * rate * 2, (name, counts)
+    assert abs(counts["wrench_fc"] - counts["wrench"]) <= 2, counts
 
     js = topics["joint_states"].messages[-1]
     assert list(js.name) == [f"joint{i}" for i in range(1, 8)]
@@ -175,10 +199,19 @@ def test_publish_rate_changes_at_run_time(rig):
     assert res[0].successful
     try:
         rec = rig.record(PoseStamped, "/tcp_pose")
+        diag = rig.record(DiagnosticArray, "/diagnostics")
         rec.wait(timeout=3.0)
+        mark = len(diag.messages)
+        before = link_counts(diag.wait(lambda d: link_counts(d) is not None, 10.0, after=mark))
         rec.clear()
         time.sleep(1.2)  # the measuring window of the rate
-        assert 3 <= len(rec.messages) <= 8
+        after = link_counts(diag.wait(lambda d: link_counts(d) is not None, 10.0,
+                                      after=len(diag.messages)))
+        states = after["states read by the publisher"] - before["states read by the publisher"]
+        due = (after["published tcp_pose"] + after["skipped tcp_pose"]
+               - before["published tcp_pose"] - before["skipped tcp_pose"])
+        assert abs(due - states / 200) <= 1.5, (due, states)  # 5 Hz: every 200th state
+        assert 1 <= len(rec.messages) <= 8  # in wall time: never over 5 Hz (a host stall: fewer)
         bad = rig.set_params(tcp_pose_rate=5000.0)
         assert not bad[0].successful and "tcp_pose_rate" in bad[0].reason
         fixed = rig.set_params(robot_model="xMate3")
@@ -395,7 +428,11 @@ def test_at_connect_settings_are_applied():
         m = rec.wait(timeout=10.0)
         assert m.name[0] == "arm_joint1"
         cs = rig.record(M.ControllerState, "controller_state")  # the initial controller runs
-        cs.wait(lambda c: (c.name, c.status) == ("joint_position", "running"), timeout=10.0)
+        try:
+            cs.wait(lambda c: (c.name, c.status) == ("joint_position", "running"), timeout=30.0)
+        except TimeoutError as e:
+            seen = [(c.name, c.status, c.message) for c in cs.messages]
+            raise AssertionError(f"{e}: {seen}\n{rig.output()[-3000:]}") from None
         st = rig.sim.control.status()
         assert st["motor_on"] and st["moving"], rig.output()
         r = rig.call(S.SetMotorPower, "set_motor_power", on=False)

@@ -343,6 +343,8 @@ WRITER = textwrap.dedent("""
         rec.write_loop_records(log_records(1, now, seed=i))
         rec.write("/chatter", serialize(String(data=str(i))), time.time_ns())
         i += 1
+        if i % 100 == 0:
+            print("written", i, flush=True)  # both, i times (the test waits on this)
         time.sleep(0.001)  # pacing: about 1 kHz
 """)
 
@@ -356,10 +358,22 @@ def start_writer(folder, signals: bool) -> tuple[subprocess.Popen, str]:
     return proc, mcap_path
 
 
+def wait_written(proc: subprocess.Popen, at_least: int, seconds: float) -> int:
+    """Until the writer has said it wrote `at_least` of each, and `seconds` have passed (the
+    scenario: that much writing, however slow the host makes the writer); its count."""
+    t0, written = time.monotonic(), 0
+    while written < at_least or time.monotonic() - t0 < seconds:
+        line = proc.stdout.readline()
+        assert line, f"the writer ended after {written} writes"
+        written = int(line.split()[1])
+        assert time.monotonic() - t0 < 60, f"the writer wrote only {written} in 60 s"
+    return written
+
+
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     proc, mcap_path = start_writer(tmp_path, signals=False)
     try:
-        time.sleep(2.5)  # the scenario: 2.5 s of writing before the kill
+        wait_written(proc, 2000, 2.5)  # a second lost at 1 kHz leaves over 1000 of each
         t_kill = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
@@ -386,7 +400,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
 def test_sigterm_closes_the_bag(tmp_path):
     proc, mcap_path = start_writer(tmp_path, signals=True)
     try:
-        time.sleep(1.5)  # the scenario: 1.5 s of writing before the signal
+        written = wait_written(proc, 600, 1.5)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 128 + signal.SIGTERM
     finally:
@@ -394,7 +408,8 @@ def test_sigterm_closes_the_bag(tmp_path):
     with open(mcap_path, "rb") as f:
         summary = make_reader(f).get_summary()  # a finished file has its summary
     info = bagmeta.read_yaml(os.path.dirname(mcap_path))
-    assert info["message_count"] == summary.statistics.message_count > 1000
+    # everything written before the signal is in the closed bag
+    assert info["message_count"] == summary.statistics.message_count >= 2 * written
 
 
 def test_report_renders(session, tmp_path):

@@ -278,6 +278,7 @@ def test_reboot_drops_tcp_pauses_the_stream_and_comes_back_unpowered():
 # -- the four models ---------------------------------------------------------------------------
 
 
+@pytest.mark.host_timing  # its drive: a raw client in time (a stall, a step: a reflex)
 @pytest.mark.parametrize("model", MODELS)
 def test_each_model(model):
     spec = load_spec(model)

@@ -495,6 +495,10 @@ def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str]]:
             assert client.status(C.STOP_MOVE) == 0
     finally:
         client.close()
+    longest = sim.control.status()["counters"]["longest_miss_run"]
+    if longest > gap:  # the premise: every state answered in time but the gap's
+        pytest.skip(f"not judged: the host stalled the client, {longest} cycles in a row "
+                    f"without a command beside the test's gap of {gap}")
     dq = np.array([client.packing.unpack(st["dq_m"])[0] for st in states])
     return (float(np.median(dq[np.abs(dq) > 0.9 * v])), float(np.abs(dq).max()),
             wire.error_names(states[-1]["errors"]))
@@ -521,6 +525,7 @@ def test_a_late_client_catching_up_does_not_overshoot():
 # -- loss --------------------------------------------------------------------------------------
 
 
+@pytest.mark.host_timing  # its clean drive of 100 cycles must not miss 20 of them itself
 def test_bit19_after_too_many_missed_cycles():
     with SimProcess("xMate3", loss_threshold=20, extra_args=["--arm-timeout", "0.5"]) as sim:
         sim.control.set_motor_power(True)

@@ -417,14 +417,14 @@ def test_a_controller_slow_ahead_counts_as_late_and_then_as_a_fault():
     assert loop.stats.late == 20
 
 
-def test_replace_discards_what_the_last_controller_computed_ahead():
+def test_a_replacing_controller_answers_from_the_state_after_the_hand_over():
     link = FakeLink()
     loop = make(link)
     first, second = wave(False), joint_controller(finish_after=3)
     loop.on_cycle = lambda sent: loop.stats.count == 30 and loop.replace(second)
     loop.run(first)
     assert loop.controller is second and len(second.calls) == 3
-    assert len(first.seen) == 31  # its output for cycle 31 was computed ahead, and not sent
+    assert len(first.seen) == 30  # the hand-over came before it ran ahead for cycle 31
 
     alone = FakeLink(states=40)  # the wave on its own: what it would have sent
     with pytest.raises(ScriptEnded):
@@ -438,18 +438,25 @@ def test_replace_discards_what_the_last_controller_computed_ahead():
 # -- hand-over and the host's view --------------------------------------------------------------
 
 
-def test_replace_hands_over_at_the_next_cycle():
+def test_replace_hands_over_after_the_send():
     link = FakeLink()
     loop = make(link)
     second = joint_controller(finish_after=3)
+    first_ids = []
 
     def update(state, dt):
+        first_ids.append(int(state.message_id))
         if state.message_id == 3:
             loop.replace(second)
         return Q0
 
     loop.run(CallbackController(update, OutputKind.JOINT, name="first"))
     assert loop.controller is second and len(second.calls) == 3
+    # the first answered state 3; the second, started with it, answers 4 on, each dt since
+    # the state the last output answered (so a controller counting cycles from dt keeps to
+    # the robot's message_id)
+    assert first_ids[-1] == 3 and second.calls == [4, 5, 6]
+    assert second.dts == pytest.approx([SPEC.cycle_time] * 3)
 
 
 def test_replace_refuses_another_output_kind():
