@@ -173,7 +173,9 @@ class NodeUnderTest:
         self.client = rclpy.create_node(f"rci_test_client_{os.getpid()}_{id(self) % 100000}")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.client)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spinning = threading.Event()
+        self._spinning.set()
+        self._spin = threading.Thread(target=self._spin_until_stopped, daemon=True)
         self._spin.start()
         self.wait_ready(timeout)
         return self
@@ -245,16 +247,21 @@ class NodeUnderTest:
                     self.proc.wait(5)
             rc = self.proc.returncode
         if getattr(self, "executor", None) is not None:
-            self.executor.shutdown(30.0)
-            self._spin.join(30.0)
-            if not self._spin.is_alive():  # else left to the process's end: destroying its
-                self.client.destroy_node()  # entities under a spinning executor raises there
+            self._spinning.clear()  # the spin thread ends after its current spin_once; only
+            self._spin.join(30.0)  # then the executor is shut down (shutdown() from here
+            if not self._spin.is_alive():  # while it spins destroys what it is waiting on)
+                self.executor.shutdown(5.0)
+                self.client.destroy_node()
             self.executor = None
         if self.sim is not None:
             self.sim.stop()
         if self._tmp is not None:
             self._tmp.cleanup()
         return rc
+
+    def _spin_until_stopped(self) -> None:
+        while self._spinning.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
 
     # -- ROS helpers --------------------------------------------------------------------------
     def service_client(self, srv_type, name: str):

@@ -444,6 +444,7 @@ def test_torque_within_limits_is_accepted(sim, robot):
     assert errors(sim) == []
 
 
+@pytest.mark.host_timing  # a host stall past the coast at speed ends the motion (LinkGap)
 def test_streamer_retargets_smoothly(sim, robot):
     q0 = robot.read_state().q.copy()
     a = q0.copy()
@@ -454,7 +455,11 @@ def test_streamer_retargets_smoothly(sim, robot):
         stream.set_target(a)
         time.sleep(0.25)  # the scenario: the retarget comes mid-motion
         stream.set_target(b)
-        time.sleep(1.2)  # the scenario: the streamer holds b a while and must still be running
+        # there, as the simulator measures it (a host that stalls the simulator makes the way
+        # take longer in wall time), and holding b a while: it must still be running
+        poll_until(lambda: np.max(np.abs(np.array(sim.control.status()["q"]) - b)) < 3e-3,
+                   15.0, "the streamed arm at b", interval=0.02)
+        time.sleep(0.3)  # the scenario: the streamer holds b
         assert stream.running
     np.testing.assert_allclose(wait_settled(robot, b, 3e-3), b, atol=3e-3)
     assert errors(sim) == []

@@ -228,6 +228,7 @@ def test_external_plugin_is_listed_and_selected_by_name(rig):
     assert r.active == "test_sine"
 
 
+@pytest.mark.host_timing  # a host stall past the coast at speed ends the motion (LinkGap)
 def test_trajectory_topic(rig):
     switch(rig, "joint_position")
     q0 = np.array(status(rig)["q"])
