@@ -51,6 +51,21 @@ def link_counts(diag) -> dict[str, int] | None:
     return None
 
 
+def next_link_counts(diag, after: int = 0) -> dict[str, int]:
+    """link_counts of the first diagnostics message (received after the mark `after`) that has
+    them."""
+    return link_counts(diag.wait(lambda d: link_counts(d) is not None, timeout=10.0,
+                                 after=after))
+
+
+def due_between(before: dict, after: dict, topic: str) -> tuple[int, int]:
+    """(due states of `topic`: published or, behind, skipped; states the publisher read)
+    between two link_counts."""
+    due = sum(after[f"{k} {topic}"] - before[f"{k} {topic}"] for k in ("published", "skipped"))
+    read = "states read by the publisher"
+    return due, after[read] - before[read]
+
+
 def pose(xyz=(0.0, 0.0, 0.0), quat=(0.0, 0.0, 0.0, 1.0)):
     from geometry_msgs.msg import Pose
 
@@ -75,21 +90,18 @@ def test_state_topics_content_and_rate(rig):
     diag = rig.record(DiagnosticArray, "/diagnostics")
     for r in topics.values():
         r.wait(timeout=10.0)
-    before = link_counts(diag.wait(lambda d: link_counts(d) is not None, timeout=10.0))
+    before = next_link_counts(diag)
     for r in topics.values():
         r.clear()
     time.sleep(2.0)  # the measuring window of the rates
     st = status(rig)
     counts = {k: len(r.messages) for k, r in topics.items()}
-    after = link_counts(diag.wait(lambda d: link_counts(d) is not None, timeout=10.0,
-                                  after=len(diag.messages)))
-    states = after["states read by the publisher"] - before["states read by the publisher"]
+    after = next_link_counts(diag, after=len(diag.messages))
     for name, rate in (("joint_states", 250), ("robot_state", 100), ("wrench", 50),
                        ("tcp_pose", 20)):
         # every due state (each 1000 / rate-th) published or, behind, counted as skipped:
         # exact in states whatever the host does to the window's wall time
-        due = (after[f"published {name}"] + after[f"skipped {name}"]
-               - before[f"published {name}"] - before[f"skipped {name}"])
+        due, states = due_between(before, after, name)
         assert abs(due - states * rate / 1000) <= 2 + 0.02 * due, (name, due, states)
         # in wall time: never over the rate; at least a share of it (a fresh-clone CI with
         # 848 s of host steal received 38 % of 250 Hz): it kept publishing
@@ -201,15 +213,11 @@ def test_publish_rate_changes_at_run_time(rig):
         rec = rig.record(PoseStamped, "/tcp_pose")
         diag = rig.record(DiagnosticArray, "/diagnostics")
         rec.wait(timeout=3.0)
-        mark = len(diag.messages)
-        before = link_counts(diag.wait(lambda d: link_counts(d) is not None, 10.0, after=mark))
+        before = next_link_counts(diag, after=len(diag.messages))
         rec.clear()
         time.sleep(1.2)  # the measuring window of the rate
-        after = link_counts(diag.wait(lambda d: link_counts(d) is not None, 10.0,
-                                      after=len(diag.messages)))
-        states = after["states read by the publisher"] - before["states read by the publisher"]
-        due = (after["published tcp_pose"] + after["skipped tcp_pose"]
-               - before["published tcp_pose"] - before["skipped tcp_pose"])
+        after = next_link_counts(diag, after=len(diag.messages))
+        due, states = due_between(before, after, "tcp_pose")
         assert abs(due - states / 200) <= 1.5, (due, states)  # 5 Hz: every 200th state
         assert 1 <= len(rec.messages) <= 8  # in wall time: never over 5 Hz (a host stall: fewer)
         bad = rig.set_params(tcp_pose_rate=5000.0)
