@@ -118,7 +118,7 @@ def run_driver(robot: Robot, seconds: float, priority: int,
         k[0] += 1
         clock[0] += dt
         q = q0 + amp * (1 - np.cos(2 * np.pi * f * clock[0]))
-        return MotionFinished(q0) if clock[0] >= seconds else q
+        return MotionFinished(q) if clock[0] >= seconds else q  # ends where it is (any length)
 
     recovered(robot)
     robot.start_move(wire.ControllerMode.JOINT_POSITION, wire.StartMotionMode.JOINT_POSITION)

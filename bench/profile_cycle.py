@@ -119,7 +119,7 @@ def main() -> None:
             st.row[1] = time.perf_counter_ns()
             clock[0] += dt
             q = q0 + amp * (1 - np.cos(2 * np.pi * 0.25 * clock[0]))
-            out = MotionFinished(q0) if clock[0] >= args.seconds else q
+            out = MotionFinished(q) if clock[0] >= args.seconds else q  # ends where it is
             st.row[2] = time.perf_counter_ns()
             return out
 
