@@ -13,7 +13,8 @@ Targets (issue 14): response p99.9 <= 3x the echo's p99.9 of the same run and <=
 success rate >= 99.95 %, no run of >= 3 missed cycles. --cpu pins both clients (realtime.cpu).
 --arms 2: two simulators (xMatePro7, xMate3) and two clients in two processes at once, both
 echoes, then both rci_driver loops, with the default real-time settings (the spin slot rule of
-rt.SpinClaim decides which loop may busy-wait). The last line is the ratio of the p99.9s.
+rt.SpinClaim decides which loop may busy-wait; --spin-us 0 turns the spin off in both). The
+last line is the ratio of the p99.9s.
 
     .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--cpu 1] [--arms 2]
 """
@@ -181,6 +182,12 @@ def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
     return p999
 
 
+def spin_label(spinning: bool, spin: float | None) -> str:
+    if spinning:
+        return "on"
+    return "off (--spin-us 0)" if spin == 0 else "off (no spin slot)"
+
+
 READS_STATE = "rci_driver, reads state"  # the same wave, declared as reading the state
 
 
@@ -203,7 +210,7 @@ def one_load(load: str, model: str, seconds: float, priority: int, spin) -> tupl
             extra = ""
             if echo is not None:
                 stats = robot.last_loop.stats
-                extra = (f"; loop spin {'on' if run_driver.spinning else 'off (no spin slot)'}"
+                extra = (f"; loop spin {spin_label(run_driver.spinning, spin)}"
                          f", {stats.ahead / max(stats.count, 1) * 100:.1f} % of cycles ahead")
             p = report(load, name, resp, fig, host_steal_s() - steal0, echo, extra)
             if echo is None:
@@ -213,7 +220,8 @@ def one_load(load: str, model: str, seconds: float, priority: int, spin) -> tupl
     return ratios[0], ratios[1]
 
 
-def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=()) -> None:
+def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=(),
+         spin: float | None = None) -> None:
     """One arm of the two-arm phase, in a process of its own (no shared GIL)."""
     global SIM_ARGS
     SIM_ARGS = tuple(sim_args)
@@ -226,7 +234,7 @@ def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=()) -
                 barrier.wait(60)
                 sim.control.reset_counters()
                 resp = (run_baseline(robot, seconds, priority) if name == "echo"
-                        else run_driver(robot, seconds, priority))
+                        else run_driver(robot, seconds, priority, spin))
                 res[name] = (resp, sim_figures(sim))
             res["spinning"] = run_driver.spinning
             out.put((model, res))
@@ -235,12 +243,12 @@ def _arm(model: str, seconds: float, priority: int, barrier, out, sim_args=()) -
         out.put((model, f"{type(e).__name__}: {e}"))
 
 
-def two_arms(load: str, seconds: float, priority: int) -> float:
+def two_arms(load: str, seconds: float, priority: int, spin: float | None = None) -> float:
     """Two simulators and two clients at once; returns the worse ratio of the two."""
     ctx = mp.get_context("spawn")
     barrier, out = ctx.Barrier(2), ctx.Queue()
     models = ("xMatePro7", "xMate3")
-    procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out, SIM_ARGS))
+    procs = [ctx.Process(target=_arm, args=(m, seconds, priority, barrier, out, SIM_ARGS, spin))
              for m in models]
     steal0 = host_steal_s()
     for p in procs:
@@ -257,8 +265,8 @@ def two_arms(load: str, seconds: float, priority: int) -> float:
             worst = float("inf")
             continue
         echo = report(load, f"{model} echo", *res["echo"], stolen, None)
-        spin = "on" if res["spinning"] else "off (no spin slot)"
-        p = report(load, f"{model} loop", *res["driver"], stolen, echo, f"; loop spin {spin}")
+        p = report(load, f"{model} loop", *res["driver"], stolen, echo,
+                   f"; loop spin {spin_label(res['spinning'], spin)}")
         worst = max(worst, p / echo)
     return worst
 
@@ -294,7 +302,7 @@ def main() -> None:
         h = hog() if load == "hog" else None
         try:
             if args.arms == 2:
-                ratios[load] = two_arms(load, args.seconds, args.priority)
+                ratios[load] = two_arms(load, args.seconds, args.priority, spin)
             else:
                 ratios[load], reading[load] = one_load(load, args.model, args.seconds,
                                                        args.priority, spin)
