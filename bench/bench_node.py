@@ -9,10 +9,13 @@
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
 Printed side by side: loop response time (echo and client: every cycle; node: per 1000-cycle
-window from link_statistics), each p99.9 as a multiple of the echo's, the simulated
+window from link_statistics, and every cycle as its bag recorded it, read back with rosbags),
+each p99.9 as a multiple of the echo's, the simulated
 controller's success rate, missed cycles and longest miss run, then the node's achieved topic
 rates, topic latency (header stamp -> DDS reception in the probe) and CPU use of the node
-process and of its real-time child (from /proc/<pid>/stat), idle and moving.
+process and of its real-time child (from /proc/<pid>/stat), idle and moving; last, the
+issue's node targets one line each (meets / MISSES, and the limit) and
+`ratio p99.9 node/echo: idle|hog X.X`.
 With --hog a busy process competes for the CPUs during both runs.
 
     .venv/bin/python bench/bench_node.py --seconds 60 [--hog] [--priority 80]
@@ -21,6 +24,7 @@ With --hog a busy process competes for the CPUs during both runs.
 from __future__ import annotations
 
 import argparse
+import glob
 import os
 import select
 import shutil
@@ -34,7 +38,15 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "test"))
 
-from bench_loop import hog, percentiles_us, run_baseline  # noqa: E402
+from bench_loop import (  # noqa: E402
+    TARGET_RATIO,
+    TARGET_RUN,
+    TARGET_SUCCESS,
+    TARGET_US,
+    hog,
+    percentiles_us,
+    run_baseline,
+)
 from helpers import ros_env  # noqa: E402
 
 os.environ.update(ros_env())
@@ -268,6 +280,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         ls.clear()
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
         d0, r0 = published(diag), recorder_status(diag)
+        wall0 = time.time()  # the bag's cycles are stamped with the loop's time.time()
         moves, failures = 0, []
         while time.monotonic() - t0 < seconds:
             goal = MoveJoints.Goal(positions=(qa if moves % 2 == 0 else qb).tolist(),
@@ -283,6 +296,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
                 rig.sim.control.reset(motors_on=True)
             moves += 1
         move_t = time.monotonic() - t0
+        wall1 = time.time()
         got = probe.collect()
         moving = {"node_cpu": (cpu_seconds(pid) - c0) / move_t,
                   "child_cpu": ((cpu_seconds(child) - k0) / move_t) if child else float("nan"),
@@ -302,7 +316,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         over = {"node_cpu": (cpu_seconds(pid) - c0) / over_t, "child_cpu": float("nan"),
                 **topic_figures(got, over_t), "published": rate(d0, published(diag))}
         return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
-                "link": stats, "sim": sim, "overload": over}
+                "link": stats, "sim": sim, "overload": over, "moving_wall": (wall0, wall1)}
     finally:
         if probe is not None:
             probe.close()
@@ -338,7 +352,47 @@ def link_figures(messages: list) -> dict:
             "last": link[-1]}
 
 
-def report(client: dict, node: dict, seconds: float) -> None:
+def recorded_responses(folder: str, wall: tuple[float, float]) -> np.ndarray:
+    """Every cycle's response time (ns) the node's loop sent a command in during the moving
+    phase, read back from the node's bag (rosbags, not the driver's own statistics): the same
+    per-cycle figures as the echo's and the client's, not a median of windows."""
+    from rci_driver.recording import bagread
+
+    bags = sorted(glob.glob(os.path.join(folder, "**", "*.mcap"), recursive=True))
+    if not bags:
+        return np.zeros(0, dtype=np.int64)
+    cols = bagread.loop_cycles(bags[-1], stride=10**9)  # the light columns only
+    if cols is None:
+        return np.zeros(0, dtype=np.int64)
+    inside = (cols["t"] >= wall[0]) & (cols["t"] <= wall[1]) & (cols["response_ns"] >= 0)
+    return cols["response_ns"][inside]
+
+
+def verdicts(echo_p999: float, node: dict, hogged: bool) -> list[str]:
+    """The issue's node targets, one line each, with the figure each is judged on."""
+    r = node.get("responses", np.zeros(0))
+    sim = node["sim"]
+    p999 = float(np.percentile(r, 99.9) / 1000) if len(r) else float("inf")
+    lat_limit = 20.0 if hogged else 5.0
+    lat = max((float(np.percentile(node[ph]["latency_" + k], 99) * 1e3)
+               if len(node[ph]["latency_" + k]) else float("inf"))
+              for ph in ("idle", "moving") for k in ("js", "rs"))
+    cpu = max(node[ph]["node_cpu"] for ph in ("idle", "moving")) * 100
+    rows = [("loop p99.9 (every recorded cycle)", f"{p999:.1f} µs",
+             p999 <= min(TARGET_RATIO * echo_p999, TARGET_US),
+             f"<= {TARGET_RATIO:g}x echo ({TARGET_RATIO * echo_p999:.1f}) and {TARGET_US:g} µs"),
+            ("loop success (simulator)", f"{sim['success'] * 100:.3f} %",
+             sim["success"] >= TARGET_SUCCESS, f">= {TARGET_SUCCESS * 100:g} %"),
+            ("longest miss run (simulator)", str(sim["longest"]), sim["longest"] < TARGET_RUN,
+             f"< {TARGET_RUN}"),
+            ("topic latency p99 (idle, moving)", f"{lat:.2f} ms", lat <= lat_limit,
+             f"<= {lat_limit:g} ms"),
+            ("node CPU (idle, moving)", f"{cpu:.1f} %", cpu <= 50.0, "<= 50 % of a core")]
+    return [f"target {what:<34} {fig:>10}  {'meets' if ok else 'MISSES'} ({limit})"
+            for what, fig, ok, limit in rows]
+
+
+def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> None:
     print(f"\n=== loop ({seconds:g} s of MoveJoints / move_j back and forth, speed 0.3) ===")
     e = client["echo"]
     echo = float(np.percentile(e, 99.9) / 1000)
@@ -355,6 +409,10 @@ def report(client: dict, node: dict, seconds: float) -> None:
               f"{node['moves']} moves)")
         print(f"               p99.9 {f['p99.9'] / echo:.1f}x the echo's (median window; worst "
               f"window {f['p99.9 worst'] / echo:.1f}x)")
+        r = node.get("responses", np.zeros(0))
+        if len(r):
+            print(f"node, recorded response {percentiles_us(r)}   ({len(r)} cycles from its bag)  "
+                  f"p99.9 {np.percentile(r, 99.9) / 1000 / echo:.1f}x the echo's")
         last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
@@ -384,6 +442,12 @@ def report(client: dict, node: dict, seconds: float) -> None:
         for name, topic in (("js", "joint_states"), ("rs", "robot_state")):
             print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [taken: "
                   f"p99 {_p(d['taken_' + name], 99)}]")
+    print()
+    for line in verdicts(echo, node, hogged):
+        print(line)
+    r = node.get("responses", np.zeros(0))
+    node_p999 = float(np.percentile(r, 99.9) / 1000) if len(r) else float("nan")
+    print(f"ratio p99.9 node/echo: {'hog' if hogged else 'idle'} {node_p999 / echo:.1f}")
 
 
 def main() -> None:
@@ -404,6 +468,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="bench_node_") as bag:
             node = run_node(args.model, args.seconds, args.priority, recording=bag,
                             spin_us=args.spin_us)
+            node["responses"] = recorded_responses(bag, node["moving_wall"])
         s2 = host_steal_s()
     finally:
         if h is not None:
@@ -412,7 +477,7 @@ def main() -> None:
     print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, load average "
           f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
           f"{s2 - s1:.2f} s during the node's phases")
-    report(client, node, args.seconds)
+    report(client, node, args.seconds, args.hog)
 
 
 if __name__ == "__main__":
