@@ -66,7 +66,8 @@ class Controller:
 
     def start(self, state: wire.RobotState) -> None:
         """Called once before the first update, with the state before the first it answers
-        (the first update's dt is the time since this state)."""
+        (the first update's dt is the time since this state; states that queued while start
+        ran are passed over and the motion starts after the newest of them)."""
 
     def update(self, state: wire.RobotState, dt: float):
         raise NotImplementedError

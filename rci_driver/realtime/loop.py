@@ -237,10 +237,13 @@ class RealtimeLoop:
         if self.on_unanswered is not None:
             self.on_unanswered(rec)
 
-    def _drain(self) -> None:
-        """Pass over every queued state (each to on_unanswered)."""
+    def _drain(self) -> int | None:
+        """Pass over every queued state (each to on_unanswered); the newest one's id, if any."""
+        newest = None
         while self.udp.recv_state(self._spare, 0.0):
             self._unanswered(self._spare)
+            newest = max(int(self._spare["message_id"]), newest or 0)
+        return newest
 
     def _catch_up(self) -> None:
         """States queued behind the one just received (a late cycle): keep the newest."""
@@ -343,7 +346,13 @@ class RealtimeLoop:
                      self.packs_joints_by_struct, int(self._state["message_id"]))
         if m.ahead_ok:
             self._run_ahead(m)  # the first cycle's output, too
-        self._drain()  # states that queued while start() ran are stale: answer fresh ones
+        newest = self._drain()  # states that queued while start() ran are stale: answer fresh ones
+        if newest is not None and newest > m.last_id:
+            # and the motion starts after the newest of them: nothing was commanded yet, the arm
+            # is where the shaper was seeded, so the first answer is one cycle's step (not a
+            # step over the states passed over, which took the general path of the shaper,
+            # ~150-350 µs, for the first three cycles instead of the output computed ahead)
+            m.last_id = m.mid = newest
         return m
 
     def _receive_next(self, m: RunState) -> bool:

@@ -22,6 +22,7 @@ from rci_driver.controllers.move import MoveCartesian
 from rci_driver.errors import ArgumentError, ControlError
 from rci_driver.kinematics import RobotModel
 from rci_driver.motion import CartesianMotionGenerator, JointMotionGenerator
+from rci_driver.realtime.controller import Controller
 from rci_driver.realtime.loop import LoopConfig, LoopPolicy, MotionFinished, OutputKind
 from rci_driver.sim import SimProcess
 from rci_driver.spec import MODELS, load_spec
@@ -292,6 +293,37 @@ def test_a_callback_that_reads_no_state_runs_ahead_through_stalls(sim, robot):
     assert stats.ahead >= 0.8 * stats.count, stats.summary()
     assert stats.resends >= 2  # the stalls happened during the motion
     wait_settled(robot, q0 + 2 * amp, 2e-3)
+
+
+def test_a_slow_start_makes_no_step_over_the_states_it_passed_over(sim, robot):
+    """States that queued while the controller's start() ran are passed over and the motion
+    starts after the newest: the first answers are one cycle each (computed ahead), not one
+    step over the time start() took (which sent the first three cycles of a process's first
+    motion through the shaper's general path: 0.5 ms, its p99.9 in a short run)."""
+    sim.control.set_hiccups(every_ms=0)  # no stall of the stream on top of the slow start
+    q0 = robot.read_state().q.copy()
+
+    class SlowStart(Controller):
+        name = "slow start"
+        reads_state = False
+
+        def __init__(self) -> None:
+            self.dts: list[float] = []
+
+        def start(self, state) -> None:
+            time.sleep(0.02)  # 20 states queue meanwhile
+
+        def update(self, state, dt):
+            self.dts.append(dt)
+            return MotionFinished(q0) if len(self.dts) > 100 else q0
+
+    c = SlowStart()
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.run_controller(robot, c, priority=PRIO)
+    cycle = robot.spec.cycle_time
+    assert errors(sim) == []
+    assert sum(c.dts[:2]) < 10 * cycle, c.dts[:3]  # 21 cycles when the 20 counted as steps
+    assert robot.last_loop.stats.ahead > 0
 
 
 def test_a_spinning_loop_answers_at_its_own_priority(sim, robot):
