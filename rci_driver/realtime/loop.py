@@ -39,8 +39,8 @@ id and the measured pose and sends, and the shaper keeps the proposal (accept). 
 (lost states in between, a hand-over, a proposal the steady pass could not make) falls back to
 the cycle above, with the controller asked once more for the rest of the time.
 At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
-fewer than there are, shared by every loop on the machine), at the lowest real-time priority
-until its state arrives (SpinPriority: a loop woken on the other core may take this one's),
+fewer than there are, shared by every loop on the machine), at its own priority (or, with
+LoopConfig.spin_low, at the lowest real-time one until its state arrives: SpinPriority),
 yields on every poll of the spin to tasks of the same priority, and never spins past the
 state's deadline: a late state is waited for asleep. Nothing here logs, locks or allocates per cycle
 beyond small numpy temporaries in the non-steady shaping paths.
@@ -212,8 +212,8 @@ class RealtimeLoop:
 
     def _warm(self) -> None:
         """Touch what the next cycle uses (header probe, shaper's steady pass, packing) without
-        changing anything: run in the spin just before a state is due (which it starts at the
-        lowest real-time priority: scheduling.SpinPriority)."""
+        changing anything: run in the spin just before a state is due (which it starts, with
+        LoopConfig.spin_low, at the lowest real-time priority: scheduling.SpinPriority)."""
         if self._spin_priority is not None:
             self._spin_priority.lower()
         probe = self._probe
@@ -275,7 +275,8 @@ class RealtimeLoop:
         self._polite = at_realtime_priority()
         claim = SpinClaim() if self._polite and self.config.spin > 0 else None
         self.spinning = self.config.spin > 0 and (claim is None or claim.granted)
-        self._spin_priority = SpinPriority() if claim is not None and claim.granted else None
+        self._spin_priority = (SpinPriority() if claim is not None and claim.granted
+                               and self.config.spin_low else None)
         try:
             return self._run(controller)
         finally:

@@ -326,9 +326,11 @@ def test_a_slow_start_makes_no_step_over_the_states_it_passed_over(sim, robot):
     assert robot.last_loop.stats.ahead > 0
 
 
-def test_a_spinning_loop_answers_at_its_own_priority(sim, robot):
-    """The loop busy-waits at the lowest real-time priority (scheduling.SpinPriority), but a
-    callback that reads the state runs, like the rest of the cycle, at the loop's own."""
+@pytest.mark.parametrize("spin_low", [False, True])
+def test_a_spinning_loop_answers_at_its_own_priority(sim, robot, spin_low):
+    """A spinning loop (with LoopConfig.spin_low at the lowest real-time priority,
+    scheduling.SpinPriority) runs a callback that reads the state, like the rest of the cycle,
+    at the loop's own priority: both ways."""
     q0 = robot.read_state().q.copy()
     seen = []
 
@@ -337,7 +339,7 @@ def test_a_spinning_loop_answers_at_its_own_priority(sim, robot):
         return MotionFinished(q0) if len(seen) > 300 else q0
 
     robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
-    control.control(robot, hold, priority=PRIO)
+    control.control(robot, hold, config=LoopConfig(spin_low=spin_low), priority=PRIO)
     if robot.last_realtime is None or not robot.last_realtime.fifo:
         pytest.skip("SCHED_FIFO is not granted here")
     assert robot.last_loop.spinning, "no spin slot: another loop on this machine holds it"
