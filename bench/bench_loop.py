@@ -157,11 +157,16 @@ TARGET_RATIO, TARGET_US, TARGET_SUCCESS, TARGET_RUN = 3.0, 200.0, 0.9995, 3
 SIM_ARGS: tuple[str, ...] = ()  # more simulator options (--sim-arg)
 
 
+def target_checks(p999: float, echo_p999: float | None, success: float,
+                  longest: int) -> dict[str, bool]:
+    """Issue 14's loop targets, each on its own (bench_node prints them a line each)."""
+    return {"p99.9": (echo_p999 is None or p999 <= TARGET_RATIO * echo_p999) and p999 <= TARGET_US,
+            "success": success >= TARGET_SUCCESS, "longest run": longest < TARGET_RUN}
+
+
 def meets(resp: np.ndarray, fig: dict, echo_p999: float | None) -> bool:
     p999 = np.percentile(resp, 99.9) / 1000 if len(resp) else float("inf")
-    ratio_ok = echo_p999 is None or p999 <= TARGET_RATIO * echo_p999
-    return (ratio_ok and p999 <= TARGET_US and fig["success"] >= TARGET_SUCCESS
-            and fig["longest"] < TARGET_RUN)
+    return all(target_checks(p999, echo_p999, fig["success"], fig["longest"]).values())
 
 
 def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,

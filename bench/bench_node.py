@@ -46,6 +46,7 @@ from bench_loop import (  # noqa: E402
     hog,
     percentiles_us,
     run_baseline,
+    target_checks,
 )
 from helpers import ros_env  # noqa: E402
 
@@ -368,22 +369,22 @@ def recorded_responses(folder: str, wall: tuple[float, float]) -> np.ndarray:
     return cols["response_ns"][inside]
 
 
-def verdicts(echo_p999: float, node: dict, hogged: bool) -> list[str]:
-    """The issue's node targets, one line each, with the figure each is judged on."""
-    r = node.get("responses", np.zeros(0))
+def verdicts(echo_p999: float, p999: float, node: dict, hogged: bool) -> list[str]:
+    """The issue's node targets, one line each, with the figure each is judged on (`p999`: the
+    node loop's, µs, from its bag)."""
     sim = node["sim"]
-    p999 = float(np.percentile(r, 99.9) / 1000) if len(r) else float("inf")
+    loop = target_checks(p999, echo_p999, sim["success"], sim["longest"])
     lat_limit = 20.0 if hogged else 5.0
     lat = max((float(np.percentile(node[ph]["latency_" + k], 99) * 1e3)
                if len(node[ph]["latency_" + k]) else float("inf"))
               for ph in ("idle", "moving") for k in ("js", "rs"))
     cpu = max(node[ph]["node_cpu"] for ph in ("idle", "moving")) * 100
     rows = [("loop p99.9 (every recorded cycle)", f"{p999:.1f} µs",
-             p999 <= min(TARGET_RATIO * echo_p999, TARGET_US),
+             loop["p99.9"],
              f"<= {TARGET_RATIO:g}x echo ({TARGET_RATIO * echo_p999:.1f}) and {TARGET_US:g} µs"),
             ("loop success (simulator)", f"{sim['success'] * 100:.3f} %",
-             sim["success"] >= TARGET_SUCCESS, f">= {TARGET_SUCCESS * 100:g} %"),
-            ("longest miss run (simulator)", str(sim["longest"]), sim["longest"] < TARGET_RUN,
+             loop["success"], f">= {TARGET_SUCCESS * 100:g} %"),
+            ("longest miss run (simulator)", str(sim["longest"]), loop["longest run"],
              f"< {TARGET_RUN}"),
             ("topic latency p99 (idle, moving)", f"{lat:.2f} ms", lat <= lat_limit,
              f"<= {lat_limit:g} ms"),
@@ -396,6 +397,8 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
     print(f"\n=== loop ({seconds:g} s of MoveJoints / move_j back and forth, speed 0.3) ===")
     e = client["echo"]
     echo = float(np.percentile(e, 99.9) / 1000)
+    recorded = node.get("responses", np.zeros(0))  # every cycle the node's bag recorded (moving)
+    node_p999 = float(np.percentile(recorded, 99.9) / 1000) if len(recorded) else float("inf")
     print(f"baseline echo  response {percentiles_us(e)}   ({len(e)} cycles, no shaping)")
     r = client["responses"]
     ratio = float(np.percentile(r, 99.9) / 1000) / echo
@@ -409,10 +412,9 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
               f"{node['moves']} moves)")
         print(f"               p99.9 {f['p99.9'] / echo:.1f}x the echo's (median window; worst "
               f"window {f['p99.9 worst'] / echo:.1f}x)")
-        r = node.get("responses", np.zeros(0))
-        if len(r):
-            print(f"node, recorded response {percentiles_us(r)}   ({len(r)} cycles from its bag)  "
-                  f"p99.9 {np.percentile(r, 99.9) / 1000 / echo:.1f}x the echo's")
+        if len(recorded):
+            print(f"node, recorded response {percentiles_us(recorded)}   ({len(recorded)} cycles "
+                  f"from its bag)  p99.9 {node_p999 / echo:.1f}x the echo's")
         last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
@@ -443,11 +445,10 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
             print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [taken: "
                   f"p99 {_p(d['taken_' + name], 99)}]")
     print()
-    for line in verdicts(echo, node, hogged):
+    for line in verdicts(echo, node_p999, node, hogged):
         print(line)
-    r = node.get("responses", np.zeros(0))
-    node_p999 = float(np.percentile(r, 99.9) / 1000) if len(r) else float("nan")
-    print(f"ratio p99.9 node/echo: {'hog' if hogged else 'idle'} {node_p999 / echo:.1f}")
+    shown = node_p999 if len(recorded) else float("nan")
+    print(f"ratio p99.9 node/echo: {'hog' if hogged else 'idle'} {shown / echo:.1f}")
 
 
 def main() -> None:

@@ -155,12 +155,12 @@ SPIN_PRIORITY = 1  # the real-time priority a loop busy-waits at (SpinPriority)
 
 
 class SpinPriority:
-    """The loop's priority while it busy-waits: the lowest real-time one, its own again once
-    its state has arrived. The kernel puts a woken real-time task on another core only where a
-    task of lower priority runs; a loop spinning at the priority of the others would keep a
-    loop whose state just arrived waiting behind whatever runs on its own core (a simulator's
-    physics, on a two-core machine), while the spin still keeps every normal task off its
-    core."""
+    """The loop's priority while it busy-waits, with LoopConfig.spin_low (off by default): the
+    lowest real-time one, its own again once its state has arrived. The kernel puts a woken
+    real-time task on another core only where a task of lower priority runs, so a loop woken
+    while another spins may take the spinner's core; but a task woken on the spinner's core
+    then preempts it even with the other core idle, and the spinner waits for that core to
+    wake (bench_loop --arms 2, idle: its p99 296-474 µs), which is why it is not the default."""
 
     __slots__ = ("low", "_policy", "_work", "_spin")
 
@@ -172,7 +172,7 @@ class SpinPriority:
         self.low = False
 
     def lower(self) -> None:
-        """At the start of a spin (a syscall, about a microsecond: before the state, not after)."""
+        """At the start of a spin (a syscall, 7-11 µs on the 2-core VM: before the state)."""
         if not self.low and self._spin is not None:
             try:
                 os.sched_setscheduler(0, self._policy, self._spin)

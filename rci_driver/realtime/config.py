@@ -38,7 +38,7 @@ class LoopConfig:
     # own. Off by default: the kernel wakes a real-time task on its last CPU when what runs
     # there has a lower priority, so a simulator or another loop woken at FIFO 80 preempted a
     # loop spinning at FIFO 1 even with the other CPU idle, and the spinner waited for a halted
-    # vCPU (bench_loop --arms 2, idle: the spinner's p99 296-474 µs against 54-56 µs at its own
+    # vCPU (bench_loop --arms 2, idle: the spinner's p99 296-474 µs against 41-71 µs at its own
     # priority); and the two syscalls cost 7-11 µs here, one of them in the response time.
     spin_low: bool = False
     on_controller_error: LoopPolicy = LoopPolicy.STOP
