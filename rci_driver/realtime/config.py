@@ -17,7 +17,9 @@ class LoopPolicy(Enum):
 class LoopConfig:
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
     state_timeout: float = 0.001  # s without a state: counted (nothing is sent); receive again
-    lost_timeout: float = 0.1  # s without any state: the link is lost, the loop raises
+    # s without any state, waited for (state_timeout at a time: a process frozen with the
+    # simulator by its host waited for none of it): the link is lost, the loop raises
+    lost_timeout: float = 0.1
     late_budget: float = 0.0008  # s a controller may take before the cycle counts as late
     late_limit: int = 20  # consecutive late cycles that make the controller faulty
     late_time_limit: float = 0.015  # s spent in 3+ consecutive late cycles: faulty (slow)

@@ -369,7 +369,8 @@ class RealtimeLoop:
         # self._receive(), one call less: this runs every cycle
         if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after,
                                    self._warm, self._polite):
-            if perf() - m.t_state > m.lost_ns:
+            m.waits += 1
+            if m.waits >= m.lost_waits and perf() - m.t_state > m.lost_ns:
                 raise NotConnected(f"no RobotState for {self.config.lost_timeout * 1000:.0f} ms "
                                    "during control")
             if self.stats.count:
@@ -379,6 +380,7 @@ class RealtimeLoop:
             return False
         t_prev = m.t_state
         m.t_state = perf()
+        m.waits = 0
         spin_priority = self._spin_priority
         if spin_priority is not None and spin_priority.low:
             spin_priority.restore()  # the cycle's work at the loop's own priority (in its time)

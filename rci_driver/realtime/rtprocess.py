@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import multiprocessing as mp
 import signal
 import time
@@ -271,21 +272,25 @@ class _Child:
         rt = make_realtime(self.cfg["priority"], self.cfg["cpu"])
         self._set(fifo=int(rt.fifo), priority=rt.priority)
         self._send(Ready(rt.as_dict()))
-        lost = self.config.lost_timeout
+        lost, wait = self.config.lost_timeout, 0.05
+        waits, lost_waits = 0, math.ceil(lost / wait)  # as the loop judges it (RunState.waits)
         with gc_paused():
             while not self._quit:
                 if self._pending is not None:
                     request, self._pending = self._pending, None
                     self._run_controller(request)
                     continue
-                if self.udp.recv_state(self._state, 0.05):
+                if self.udp.recv_state(self._state, wait):
+                    waits = 0
                     self._publish(self._state, None, -1)
                     self._window += 1
                     if self._window >= STATS_WINDOW:
                         self._window = 0
                         self._publish_stats()
-                elif time.time() - self._t_state > lost:
-                    self._set(connected=0)
+                else:
+                    waits += 1
+                    if waits >= lost_waits and time.time() - self._t_state > lost:
+                        self._set(connected=0)
                 if self.conn.poll():
                     self._handle(self.conn.recv())
             # The end of the session: what is queued in the socket reached this PC, so it goes

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
 import threading
 import time
 
@@ -270,6 +271,32 @@ def test_short_loss_burst_is_survived(sim, robot):
     robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
     control.control(robot, hold, priority=PRIO)
     assert errors(sim) == []
+
+
+def test_a_host_that_freezes_the_loop_with_the_simulator_loses_no_link(sim, robot):
+    """A host that halts this process and the simulator together (a stalled virtual machine)
+    leaves a gap in wall time with no state in it, which no link lost: the motion goes on, and
+    the link counts as lost only after lost_timeout of waits that found nothing (a CI run's
+    switch_controller saw its motion ended as "no RobotState for 100 ms" after such a stall).
+    Here this process resumes 20 ms before the simulator."""
+    sim.control.set_hiccups(every_ms=0)
+    q0 = robot.read_state().q.copy()
+    calls = [0]
+    me, it = os.getpid(), sim.pid
+
+    def hold(state, dt):
+        calls[0] += 1
+        if calls[0] == 200:
+            subprocess.Popen(["sh", "-c", f"kill -STOP {it} {me}; sleep 0.3; kill -CONT {me}; "
+                              f"sleep 0.02; kill -CONT {it}"])
+        return MotionFinished(q0) if calls[0] > 600 else q0
+
+    t0 = time.monotonic()
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    control.control(robot, hold, priority=PRIO)
+    assert time.monotonic() - t0 > 0.3  # the freeze happened during the motion
+    assert errors(sim) == []
+    assert robot.last_loop.stats.resends >= 10  # the waits while the simulator was still halted
 
 
 @pytest.mark.host_timing  # running ahead takes a host that runs this process in time
