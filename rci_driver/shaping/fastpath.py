@@ -3,12 +3,26 @@ case, without numpy calls."""
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rci_driver.numeric import ramp_weights
+from rci_driver.shaping.differences import timing
+
 if TYPE_CHECKING:
     from rci_driver.shaping.joint import JointShaper
+
+
+@lru_cache(maxsize=64)
+def uneven_terms(h: float, gain: float | None, k0: int, k1: int, k2: int) -> tuple:
+    """The stencils of one uneven spacing as floats, rows v, vc, a, j, each (c3, c2, c1, c0)
+    on [p3, p2, p1, p0] (differences.stencils), and the low-pass's ramp over k0 cycles
+    ((w_y, w_r, w_d), numeric.ramp_weights; None: k0 == 1 or no low-pass)."""
+    rows = tuple(tuple(r) for r in timing(h, k0, k1, k2)[0].tolist())
+    ramp = ramp_weights(gain, k0) if gain is not None and k0 != 1 else None
+    return rows, ramp
 
 
 class PassStream:
@@ -19,7 +33,10 @@ class PassStream:
     state is written back (flush) only when the general path or a reader needs it.
 
     The decision is the general path's (test_shaping checks that they agree): pass when every
-    coordinate's v, vc, a, j, vc + a^2/2j and distance from the soft-limit middle are inside."""
+    coordinate's v, vc, a, j, vc + a^2/2j and distance from the soft-limit middle are inside.
+    Over an uneven spacing (a lost state, and the two cycles after it) the same check runs on
+    that spacing's stencils (uneven_terms): three cycles after every stall of the host went
+    through the general path, 54 µs a cycle warm here (15 in floats) and 150-650 µs cold."""
 
     def __init__(self, shaper: JointShaper) -> None:
         s = shaper
@@ -40,29 +57,30 @@ class PassStream:
             self.lo, self.hi, (v * h).tolist(), (vc * h).tolist(), (a * h * h).tolist(),
             (j * h ** 3).tolist(), (u.i2j / h ** 3).tolist(), (vr * h).tolist(),
             u.mid.tolist(), u.ilim[5].tolist()))
+        # the same limits for any spacing: 1/v, 1/a, 1/j, 1/(2 jb), mid, 1/half (LimitUsage's)
+        self.ilimits = list(zip(
+            self.lo, self.hi, u.ilim[0].tolist(), u.ilim[2].tolist(), u.ilim[3].tolist(),
+            u.i2j.tolist(), u.mid.tolist(), u.ilim[5].tolist()))
+        self.h = h
         self.gain = s._gain
         self.rows: list[list[float]] | None = None  # the last 4 targets, oldest first, or None
         self._spare = [0.0] * n  # the next command's list (the oldest row, recycled)
         self._dry = [0.0] * n  # warm(): computed, never kept
         self.last_x: list[float] | None = None  # the last target (before clamp and filter)
+        self._xr: list[float] | None = None  # the filter's last input when start() was called
         self._x: list[float] | None = None  # propose()'s target, for accept()
 
-    def start(self, xh: np.ndarray) -> None:
+    def start(self, xh: np.ndarray, xr: np.ndarray) -> None:
         self.rows = xh.tolist()
         self.last_x = None
+        self._xr = xr.tolist()
 
-    def step(self, q_target, commit: bool = True) -> list[float] | None:
-        """The next command if the target passes unchanged; None (nothing changed) if not.
-        The list returned is the shaper's own (valid until the 4th next step). commit=False:
-        the same work without keeping anything (warm(): the code and data made hot)."""
-        c = self.propose(q_target, commit)
-        if c is not None and commit:
-            self.accept()
-        return c
-
-    def propose(self, q_target, keep: bool = True) -> list[float] | None:
-        """step() without its last part: the command is computed (into the list accept() keeps;
-        keep=False: a scratch list) but the history does not move on until accept()."""
+    def propose(self, q_target, keep: bool = True, k0: int = 1, k1: int = 1,
+                k2: int = 1) -> list[float] | None:
+        """The next command if the target passes unchanged (None: nothing changed), k0 cycles
+        after the last, whose rows were k1 and k2 apart. The command is computed into the list
+        accept() keeps (keep=False: a scratch list, nothing kept: warm(), the code and data
+        made hot); the history moves on only with accept()."""
         if isinstance(q_target, np.ndarray):
             if q_target.shape != (self.n,):
                 return None
@@ -79,6 +97,11 @@ class PassStream:
             return None
         if total - total != 0.0:  # NaN or inf somewhere: the general path names it
             return None
+        if k0 != 1 or k1 != 1 or k2 != 1:
+            c = self._uneven(x, keep, k0, k1, k2)
+            if c is not None and keep:
+                self._x = x
+            return c
         rows, gain = self.rows, self.gain
         p3, p2, p1 = rows[1], rows[2], rows[3]
         c = self._spare if keep else self._dry
@@ -104,6 +127,43 @@ class PassStream:
                 return None
         if keep:
             self._x = x
+        return c
+
+    def _uneven(self, x: list[float], keep: bool, k0: int, k1: int,
+                k2: int) -> list[float] | None:
+        """propose() over an uneven spacing: clamp, the low-pass (ramped over k0 cycles when
+        k0 > 1, as the general path), then LimitUsage's shares on that spacing's stencils, in
+        its order of operations."""
+        stencil, ramp = uneven_terms(self.h, self.gain, k0, k1, k2)
+        (v3, v2, v1, v0), (w3, w2, w1, w0), (a3, a2, a1, a0), (j3, j2, j1, j0) = stencil
+        rows, gain = self.rows, self.gain
+        p3, p2, p1 = rows[1], rows[2], rows[3]
+        xr = self.last_x if self.last_x is not None else self._xr
+        c = self._spare if keep else self._dry
+        i = 0
+        for xi, q1, q2, q3, r, (lo, hi, iv, ia, ij, i2j, mid, inear) in zip(
+                x, p1, p2, p3, xr, self.ilimits):
+            if xi < lo:
+                xi = lo
+            elif xi > hi:
+                xi = hi
+            if ramp is not None:
+                if r < lo:
+                    r = lo
+                elif r > hi:
+                    r = hi
+                xi = q1 * ramp[0] + (xi - r) * ramp[2] + ramp[1] * r
+            elif gain is not None:
+                xi = q1 + (xi - q1) * gain
+            c[i] = xi
+            i += 1
+            fv = abs(v3 * q3 + v2 * q2 + v1 * q1 + v0 * xi)
+            fw = abs(w3 * q3 + w2 * q2 + w1 * q1 + w0 * xi)
+            fa = abs(a3 * q3 + a2 * q2 + a1 * q1 + a0 * xi)
+            fj = abs(j3 * q3 + j2 * q2 + j1 * q1 + j0 * xi)
+            if not (fv * iv <= 1.0 and fw * iv <= 1.0 and fa * ia <= 1.0 and fj * ij <= 1.0
+                    and (fa * fa * i2j + fw) * iv <= 1.0 and abs(xi - mid) * inear <= 1.0):
+                return None
         return c
 
     def accept(self) -> None:

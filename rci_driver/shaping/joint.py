@@ -9,7 +9,7 @@ from ruckig import Synchronization
 from rci_driver.motion import as_vector, joint_limits, soft_limits
 from rci_driver.numeric import lowpass_gain, ramp_weights
 from rci_driver.shaping.config import ShapingConfig, ShapingError
-from rci_driver.shaping.differences import LimitUsage, stop_offset
+from rci_driver.shaping.differences import MAX_CYCLES, LimitUsage, stop_offset
 from rci_driver.shaping.fastpath import PassStream
 from rci_driver.shaping.machine import PASS, ShapingMachine
 from rci_driver.spec import RobotSpec
@@ -109,7 +109,7 @@ class JointShaper(ShapingMachine):
         the loop waits for a state, so that the cycle runs on hot caches."""
         fast = self._fast
         if fast.rows is not None:
-            fast.step(fast.rows[3], commit=False)
+            fast.propose(fast.rows[3], False, 1, self._k1, self._k2)
 
     def propose(self, q_target) -> list[float] | None:
         """The next cycle's command for q_target, computed now and kept only by accept(): the
@@ -117,31 +117,41 @@ class JointShaper(ShapingMachine):
         that state arrives, and keeps it once the state is answered with it one cycle on. Only
         in the steady pass (None otherwise: shape() it when the state is there). Anything else
         done to the shaper in between voids the proposal (`proposal` is then None)."""
+        return self._propose(q_target, 1)
+
+    def _propose(self, q_target, cycles: int) -> list[float] | None:
         self.proposal = None
         if self._steady():
             fast = self._fast
             if fast.rows is None:
-                fast.start(self._xh)
-            self.proposal = fast.propose(q_target)
+                fast.start(self._xh, self._xr)
+            self.proposal = fast.propose(q_target, True, cycles, self._k1, self._k2)
+            self._proposed_cycles = cycles
         return self.proposal
 
     def accept(self) -> None:
-        """The proposal was sent: keep it, as shape() would have."""
+        """The proposal was sent: keep it, as shape() would have (the spacing moves on as the
+        general path's _begin and _commit move it)."""
         self.proposal = None
         self._fast.accept()
+        k0 = self._k0 = self._proposed_cycles
+        uniform = k0 == 1 and self._k1 == 1 and self._k2 == 1
+        self._k2, self._k1 = self._k1, k0
         self._synced += 1
-        self._irregular += 1
+        self._irregular = self._irregular + 1 if uniform else 0
+
+    _proposed_cycles = 1
 
     def _steady(self) -> bool:
-        return self._mode == PASS and self._synced >= 3 and self._k1 == 1 and self._k2 == 1 \
-            and FAST_PASS and self._ready
+        return self._mode == PASS and self._synced >= 3 and FAST_PASS and self._ready
 
     def _fast_step(self, q_target, cycles: int) -> list[float] | None:
-        """The steady pass now: propose and accept in one (None: nothing changed)."""
-        if cycles != 1:
+        """The steady pass now: propose and accept in one (None: nothing changed). Over a
+        lost state too (cycles > 1); a count the general path would refuse goes there."""
+        if cycles != 1 and not (type(cycles) is int and 1 < cycles <= MAX_CYCLES):
             self.proposal = None
             return None
-        c = self.propose(q_target)
+        c = self._propose(q_target, cycles)
         if c is not None:
             self.accept()
         return c

@@ -613,7 +613,7 @@ def test_fast_pass_decides_as_the_numpy_path(segments, model, cutoff, seed):
                 x = last + u * amp * np.sin(w * k * H) * (3.0 if kind == "fast" else 1.0)
                 if kind == "noise":
                     x = x + rng.normal(0.0, 1e-3, spec.n)
-            cycles = 2 if rng.random() < 0.01 else 1
+            cycles = int(rng.choice([2, 3, 7])) if rng.random() < 0.03 else 1
             out = both("shape", list(x) if k % 2 else x, cycles)
             if rng.random() < 0.02:  # readers in the middle of a fast run see the same state
                 np.testing.assert_array_equal(fast.position, slow.position)
@@ -673,6 +673,12 @@ def test_a_smooth_stream_runs_on_the_fast_pass():
     q0 = np.zeros(spec.n)
     drive(sh, q0, smooth_stream(sh, q0, 200, 0.5))
     assert sh.mode == "pass" and sh._fast.rows is not None  # the float path carried it
+    rows = sh._fast.rows
+    x = smooth_stream(sh, q0, 204, 0.5)[201:]  # t = 202, 203, 204 (201 lost)
+    for cycles, target in zip((2, 1, 1), x):  # a lost state and the two cycles after it
+        sh.shape(target, cycles)
+        assert sh.mode == "pass" and sh._fast.rows is rows, cycles  # in floats as well
+    assert (sh._k0, sh._k1, sh._k2) == (1, 1, 1)  # the lost cycle has left the stencils
     sh.hold()
     assert sh._fast.rows is None  # and handed its state back to the general path
 
