@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -46,3 +47,8 @@ class LoopConfig:
     on_controller_error: LoopPolicy = LoopPolicy.STOP
     log_length: int = 50
     stats_length: int = 1 << 16
+
+    def lost_waits(self, wait: float) -> int:
+        """Empty waits of `wait` s each that make lost_timeout: the link is lost after as many
+        in a row and lost_timeout of wall time (a process its host froze waited for none)."""
+        return max(1, math.ceil(self.lost_timeout / wait))

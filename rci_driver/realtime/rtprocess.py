@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
 import multiprocessing as mp
 import signal
 import time
@@ -273,7 +272,7 @@ class _Child:
         self._set(fifo=int(rt.fifo), priority=rt.priority)
         self._send(Ready(rt.as_dict()))
         lost, wait = self.config.lost_timeout, 0.05
-        waits, lost_waits = 0, math.ceil(lost / wait)  # as the loop judges it (RunState.waits)
+        waits, lost_waits = 0, self.config.lost_waits(wait)  # as the loop judges it
         with gc_paused():
             while not self._quit:
                 if self._pending is not None:

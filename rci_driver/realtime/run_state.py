@@ -5,7 +5,6 @@ once per run; the loop's steps (receive, decide, shape, account) read and update
 
 from __future__ import annotations
 
-import math
 import time
 
 from rci_driver.realtime.config import LoopConfig
@@ -34,10 +33,7 @@ class RunState:
         self.cycle = cycle
         self.spin_lead = int((cycle - cfg.spin) * 1e9) if spinning else None
         self.lost_ns = cfg.lost_timeout * 1e9
-        # the link is lost after lost_timeout without a state *and* as many empty waits as fill
-        # it: a host that froze this process and the simulator together (a halted virtual
-        # machine) leaves a gap in wall time with no state in it that the link did not lose
-        self.lost_waits = max(1, math.ceil(cfg.lost_timeout / cfg.state_timeout))
+        self.lost_waits = cfg.lost_waits(cfg.state_timeout)
         self.waits = 0  # empty waits for a state since the last one
         self.late_budget_ns = cfg.late_budget * 1e9
         self.behind_ns = int(1.5 * cycle * 1e9)  # a later state than this: others may be queued

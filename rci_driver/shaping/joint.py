@@ -134,11 +134,9 @@ class JointShaper(ShapingMachine):
         general path's _begin and _commit move it)."""
         self.proposal = None
         self._fast.accept()
-        k0 = self._k0 = self._proposed_cycles
-        uniform = k0 == 1 and self._k1 == 1 and self._k2 == 1
-        self._k2, self._k1 = self._k1, k0
+        self._begin(self._proposed_cycles)
+        self._k2, self._k1 = self._k1, self._k0
         self._synced += 1
-        self._irregular = self._irregular + 1 if uniform else 0
 
     _proposed_cycles = 1
 
