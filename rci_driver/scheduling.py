@@ -108,6 +108,15 @@ def gc_paused():
             gc.enable()
 
 
+def gc_settled() -> None:
+    """For a long-running process once it is set up (the node): collect, then move what is
+    alive into the collector's permanent generation. A full collection then walks only what was
+    made since, not rclpy's, numpy's and Pinocchio's objects (12 ms measured in the node, the
+    GIL held, behind the 1 kHz publisher). The collector stays on."""
+    gc.collect()
+    gc.freeze()
+
+
 SPIN_DIR = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
 
 

@@ -23,6 +23,7 @@ allocation beyond the returned arrays); give each thread its own RobotModel.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -81,6 +82,9 @@ class RobotModel:
         self.q_max = np.array(spec.q_max)
         self.flange_T_tcp = np.eye(4)
         self.load = (0.0, np.zeros(3), np.zeros((3, 3)))
+        # called (in the setter's thread) after set_tcp / set_load changed the tool or payload:
+        # what derives from them (the node's robot_description) hears of it, never polls
+        self.on_change: list[Callable[[], None]] = []
         self._ik = IKSolver(self, self._dh[0].translation.copy())
 
     # -- configuration -----------------------------------------------------------------------
@@ -93,6 +97,7 @@ class RobotModel:
         T = np.array(flange_T_tcp, dtype=float)
         self.flange_T_tcp = T
         self.pin_model.frames[self.tcp_id].placement = self._flange_placement * pin.SE3(T)
+        self._changed()
 
     def set_load(self, mass: float, com: np.ndarray, inertia: np.ndarray) -> None:
         """Attach a payload rigidly at the flange: mass (kg), com (3,) in the flange frame,
@@ -118,6 +123,11 @@ class RobotModel:
         self.pin_model.inertias[self._jn] = total
         self.load = (mass, com.copy(), inertia.copy()) if mass > 0.0 else (
             0.0, np.zeros(3), np.zeros((3, 3)))
+        self._changed()
+
+    def _changed(self) -> None:
+        for listener in self.on_change:
+            listener()
 
     # -- kinematics --------------------------------------------------------------------------
 

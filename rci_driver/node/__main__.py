@@ -23,9 +23,11 @@ from rci_driver.errors import ArgumentError, RciError
 from rci_driver.node import params as P
 from rci_driver.node.description import PARAMETER as DESCRIPTION
 from rci_driver.node.recording_bridge import SessionLog
+from rci_driver.scheduling import gc_settled
 from rci_driver.spec import load_spec
 
-SPIN_TIMEOUT = 0.05  # s: how soon the spin loop sees a shutdown signal
+SPIN_TIMEOUT = 0.25  # s: how soon the spin loop sees a shutdown signal (each timeout costs an
+# iteration of the executor, ~1.4 ms of Python over the node's entities with the GIL held)
 
 
 def declare(node: Node) -> tuple[dict, dict, dict]:
@@ -137,6 +139,7 @@ def main(args=None) -> int:
         node.add_on_set_parameters_callback(check)
         node.add_post_set_parameters_callback(apply)
         executor.add_node(node)
+        gc_settled()
         log.info(f"rci_driver ready: {len(plugins)} controller plugins "
                  f"({', '.join(plugins)}); services under {node.get_fully_qualified_name()}/")
         while not stop.is_set() and rclpy.ok():

@@ -3,9 +3,11 @@ and the latched topic `robot_description` (std_msgs/String, depth 1, reliable, t
 both the URDF of rci_driver.description for the driver's model, prefix, tool and payload.
 
 The tool (SetCoor) and payload (SetLoad) live in the Robot's model (robot.model, set by
-Robot.set_coor / set_load whoever calls them: services, at_connect). A timer on the executor
-compares them by identity (set_tcp / set_load replace the arrays, so this costs nothing) and, when
-one changed, regenerates the URDF and sets and re-publishes it: within CHECK_PERIOD of the change.
+Robot.set_coor / set_load whoever calls them: services, at_connect). The model tells its
+listeners of each change (RobotModel.on_change); this one triggers a guard condition, so the
+executor, in its own thread, compares them by identity (set_tcp / set_load replace the arrays)
+and, when one changed, regenerates the URDF and sets and re-publishes it. A timer polling for it
+cost the executor an iteration (~1.4 ms of Python over the node's entities) ten times a second.
 The parameter is the driver's output: set from outside, it is refused (`refusal`).
 """
 
@@ -20,7 +22,6 @@ from rci_driver.description.urdf import check_prefix
 from rci_driver.node.params import ConfigError
 
 PARAMETER = "robot_description"
-CHECK_PERIOD = 0.1  # s between looks at the tool and payload
 
 
 class DescriptionPublisher:
@@ -45,7 +46,8 @@ class DescriptionPublisher:
         self.pub = create(String, "robot_description", qos)
         self.published = 0
         self._publish()
-        self._timer = node.create_timer(CHECK_PERIOD, self.check)
+        self._guard = node.create_guard_condition(self.check)
+        model.on_change.append(self._guard.trigger)
 
     def _build(self) -> str:
         return urdf(self.spec, self.prefix, self.model.flange_T_tcp, self.model.load)
@@ -81,4 +83,6 @@ class DescriptionPublisher:
         self._publish()
 
     def close(self) -> None:
-        self.node.destroy_timer(self._timer)
+        if self._guard.trigger in self.model.on_change:
+            self.model.on_change.remove(self._guard.trigger)
+        self.node.destroy_guard_condition(self._guard)

@@ -156,6 +156,8 @@ class StatePublisher:
                 for topics, rec, t_recv in due:
                     if not self._guard("publishing", self._publish, rec, t_recv, topics, True):
                         return
+                if self.recorder is not None:
+                    self.recorder.nudge()  # its writes now, in this thread's sleep
             elif now - last_record > STALE_AFTER and now > next_stale:
                 # No state: say so once a second on robot_state (its values are then stale, or
                 # zero when the controller never answered).

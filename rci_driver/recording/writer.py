@@ -271,6 +271,13 @@ class Recorder:
                            [bagmeta.qos_profile(durability="transient_local", depth=1000)])
         return self.write(ROSOUT_TOPIC, msg, t)
 
+    def nudge(self) -> None:
+        """Have the writer thread drain the queue now rather than on its own 50 ms tick. The
+        node's publisher calls this after each of its wake-ups: the writer then holds the GIL
+        in the publisher's sleep, a few messages at a time, and not for ~50 ms of them across
+        the publisher's next wake-up (which waited up to CPython's 5 ms switch interval)."""
+        self._wake.set()
+
     # -- the writer thread ------------------------------------------------------------------
     def _channel(self, topic: str) -> int:
         return self._channels[topic][0]
@@ -377,6 +384,7 @@ class Recorder:
         try:
             while True:
                 self._wake.wait(min(0.05, self.flush_interval))
+                self._wake.clear()
                 closing = self._closing
                 self._drain()
                 if time.monotonic() >= next_flush:

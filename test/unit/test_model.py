@@ -506,3 +506,19 @@ def test_forward_dynamics_external_wrench_against_pinocchio_fext(robot):
     np.testing.assert_allclose(robot.forward_dynamics(q, dq, tau, f), expected, atol=1e-9)
     with pytest.raises(ValueError, match="f_ext_base must be a 6-vector"):
         robot.forward_dynamics(q, dq, tau, np.zeros(3))
+
+
+def test_listeners_hear_each_tool_and_payload_change_and_no_refused_one():
+    """robot_description follows the tool and payload by these calls, not by polling."""
+    robot = RobotModel(load_spec("xMatePro7"))
+    heard = []
+    robot.on_change.append(lambda: heard.append((robot.flange_T_tcp, robot.load)))
+    robot.set_tcp(tool())
+    assert len(heard) == 1 and np.allclose(heard[0][0], tool())
+    with pytest.raises(ValueError, match="flange_T_tcp"):
+        robot.set_tcp(np.full((4, 4), np.nan))
+    robot.set_load(1.5, np.array([0.0, 0.0, 0.05]), np.eye(3) * 1e-3)
+    assert len(heard) == 2 and heard[1][1][0] == 1.5
+    with pytest.raises(ValueError, match="mass"):
+        robot.set_load(-1.0, np.zeros(3), np.eye(3))
+    assert len(heard) == 2
