@@ -42,6 +42,9 @@ MIN_WAKE = 0.002  # s from one wake-up to the next at least: at 1 kHz the states
 # caches after the sleep), and the node at 1 kHz needed a whole core waking for each state
 MAX_WAKE = 0.01  # s: robot-mode changes, error onsets and the recorder wait at most this long
 DUE_MARGIN = 0.0003  # s after the expected arrival of the next due state before waking for it
+RECORD_EVERY = 0.01  # s: the recorder drains after a wake-up this often: ~0.5 ms of its work in
+# this thread's sleep (after every wake-up, its fixed per-batch cost, ~0.1 ms of numpy in the
+# loop records' encoding, came 500 times a second)
 STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 
 
@@ -137,6 +140,7 @@ class StatePublisher:
         next_monitor = time.monotonic()
         next_stale = 0.0
         last_record = time.monotonic()
+        next_nudge = 0.0
         last_state = None
         while not self._stop.is_set():
             now = time.monotonic()
@@ -156,7 +160,8 @@ class StatePublisher:
                 for topics, rec, t_recv in due:
                     if not self._guard("publishing", self._publish, rec, t_recv, topics, True):
                         return
-                if self.recorder is not None:
+                if self.recorder is not None and now >= next_nudge:
+                    next_nudge = now + RECORD_EVERY
                     self.recorder.nudge()  # its writes now, in this thread's sleep
             elif now - last_record > STALE_AFTER and now > next_stale:
                 # No state: say so once a second on robot_state (its values are then stale, or
