@@ -12,6 +12,8 @@ most one wake-up old. State topics are decimations of the 1 kHz stream: a topic 
 published on every k-th state, k = round(1 / (r * cycle time)), counted by message_id (the cycle
 time is the arm's, from its spec).
 Stamps are the time the loop received the state (time.time() in the real-time process).
+After publishing, every RECORD_EVERY, it has the recorder drain what it queued (Recorder.nudge):
+the recorder's work, and the GIL it holds, then fall in this thread's sleep.
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
 """
 

@@ -273,9 +273,10 @@ class Recorder:
 
     def nudge(self) -> None:
         """Have the writer thread drain the queue now rather than on its own 50 ms tick. The
-        node's publisher calls this after each of its wake-ups: the writer then holds the GIL
-        in the publisher's sleep, a few messages at a time, and not for ~50 ms of them across
-        the publisher's next wake-up (which waited up to CPython's 5 ms switch interval)."""
+        node's publisher calls this right after it published (every RECORD_EVERY): the writer
+        then holds the GIL in the publisher's sleep, 10 ms of messages at a time, and not ~50 ms
+        of them across the publisher's next wake-up (which then waited up to CPython's 5 ms
+        switch interval)."""
         self._wake.set()
 
     # -- the writer thread ------------------------------------------------------------------
