@@ -97,8 +97,7 @@ def make_normal() -> None:
 def gc_paused():
     """Collect once, then keep the collector off the hot path until the block ends."""
     was = gc.isenabled()
-    gc.collect()
-    gc.freeze()
+    gc_settled()
     gc.disable()
     try:
         yield

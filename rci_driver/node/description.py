@@ -5,9 +5,9 @@ both the URDF of rci_driver.description for the driver's model, prefix, tool and
 The tool (SetCoor) and payload (SetLoad) live in the Robot's model (robot.model, set by
 Robot.set_coor / set_load whoever calls them: services, at_connect). The model tells its
 listeners of each change (RobotModel.on_change); this one triggers a guard condition, so the
-executor, in its own thread, compares them by identity (set_tcp / set_load replace the arrays)
-and, when one changed, regenerates the URDF and sets and re-publishes it. A timer polling for it
-cost the executor an iteration (~1.4 ms of Python over the node's entities) ten times a second.
+executor, in its own thread, regenerates the URDF and, when it differs, sets and re-publishes
+it. A timer polling for it cost the executor an iteration (~1.4 ms of Python over the node's
+entities) ten times a second.
 The parameter is the driver's output: set from outside, it is refused (`refusal`).
 """
 
@@ -35,7 +35,6 @@ class DescriptionPublisher:
             check_prefix(prefix)
         except ValueError as e:  # a bad parameter: exit status 2, naming it
             raise ConfigError(f"parameter joint_prefix: {e}") from None
-        self._seen = (model.flange_T_tcp, model.load)
         self.text = self._build()
         self._setting: str | None = None
         node.declare_parameter(PARAMETER, self.text, ParameterDescriptor(
@@ -64,11 +63,7 @@ class DescriptionPublisher:
                 "and the payload; change those (set_tcp, set_load) instead")
 
     def check(self) -> None:
-        """Regenerate, set and re-publish when the tool or the payload changed."""
-        now = (self.model.flange_T_tcp, self.model.load)
-        if now[0] is self._seen[0] and now[1] is self._seen[1]:
-            return
-        self._seen = now
+        """After a change of the tool or the payload: regenerate, set and re-publish."""
         text = self._build()
         if text == self.text:
             return

@@ -150,8 +150,7 @@ class SimServer:
         print(f"rci_driver.sim: {o.model} on {o.address} (TCP {o.port}, UDP {o.udp_port}), "
               f"states to {o.client[0]}:{o.client[1]}, control on {o.address}:{o.control_port}, "
               f"{self.realtime}", flush=True)
-        gc.collect()
-        gc.freeze()
+        rt.gc_settled()
         gc.disable()
         period = o.cycle_time
         robot, timing, udp = self.robot, self.timing, self.udp
