@@ -12,8 +12,9 @@ most one wake-up old. State topics are decimations of the 1 kHz stream: a topic 
 published on every k-th state, k = round(1 / (r * cycle time)), counted by message_id (the cycle
 time is the arm's, from its spec).
 Stamps are the time the loop received the state (time.time() in the real-time process).
-After publishing, every RECORD_EVERY, it has the recorder drain what it queued (Recorder.nudge):
-the recorder's work, and the GIL it holds, then fall in this thread's sleep.
+After publishing, every RECORD_EVERY, it has the recorder drain what it queued (Recorder.nudge)
+until just before it wakes up again: the recorder's work, and the GIL it holds, then fall in
+this thread's sleep.
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
 """
 
@@ -46,7 +47,8 @@ MAX_WAKE = 0.01  # s: robot-mode changes, error onsets and the recorder wait at 
 DUE_MARGIN = 0.0003  # s after the expected arrival of the next due state before waking for it
 RECORD_EVERY = 0.01  # s: the recorder drains after a wake-up this often: ~0.5 ms of its work in
 # this thread's sleep (after every wake-up, its fixed per-batch cost, ~0.1 ms of numpy in the
-# loop records' encoding, came 500 times a second)
+# loop records' encoding, came 500 times a second); after every wake-up while it is behind
+NUDGE_MARGIN = 0.0002  # s before this thread wakes up that the recorder's drain stops
 STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
 
 
@@ -146,6 +148,7 @@ class StatePublisher:
         last_state = None
         while not self._stop.is_set():
             now = time.monotonic()
+            nudge = False
             if now >= next_monitor:
                 next_monitor = now + MONITOR_PERIOD
                 self.monitor.update()
@@ -162,9 +165,9 @@ class StatePublisher:
                 for topics, rec, t_recv in due:
                     if not self._guard("publishing", self._publish, rec, t_recv, topics, True):
                         return
-                if self.recorder is not None and now >= next_nudge:
+                if self.recorder is not None and (now >= next_nudge or self.recorder.behind):
                     next_nudge = now + RECORD_EVERY
-                    self.recorder.nudge()  # its writes now, in this thread's sleep
+                    nudge = True
             elif now - last_record > STALE_AFTER and now > next_stale:
                 # No state: say so once a second on robot_state (its values are then stale, or
                 # zero when the controller never answered).
@@ -176,6 +179,8 @@ class StatePublisher:
                     return
             wait = self._sleep_for(periods, now)
             wait = min(wait, max(0.0, next_diag - time.monotonic()) + 0.0001, MONITOR_PERIOD)
+            if nudge:  # its writes now, in this thread's sleep, done before it ends
+                self.recorder.nudge(time.monotonic() + wait - NUDGE_MARGIN)
             self._stop.wait(wait) if wait > 0.002 else time.sleep(wait)
 
     def _sleep_for(self, periods: dict[str, int], woke: float) -> float:

@@ -47,6 +47,7 @@ RECORDER_METADATA = "rci_recorder"  # MCAP metadata record with the recorder's c
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
 LIBRARY = "rci_driver.recording"
+MIN_SLICE = 0.0005  # s: a nudged drain writes at least this long, whatever its `until`
 
 
 def to_plain(value):
@@ -137,6 +138,8 @@ class Recorder:
         self._closing = False
         self._closed = threading.Event()
         self._wake = threading.Event()
+        self._until = math.inf  # the time (monotonic) the drain a nudge asked for ends by
+        self._carry: deque[tuple[Item, tuple | None]] = deque()  # taken, not yet written
         self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed by close()
         self._mcap = Writer(self._file, chunk_size=int(chunk_size),
                             compression=COMPRESSIONS[compression])
@@ -271,13 +274,20 @@ class Recorder:
                            [bagmeta.qos_profile(durability="transient_local", depth=1000)])
         return self.write(ROSOUT_TOPIC, msg, t)
 
-    def nudge(self) -> None:
-        """Have the writer thread drain the queue now rather than on its own 50 ms tick. The
-        node's publisher calls this right after it published (every RECORD_EVERY): the writer
-        then holds the GIL in the publisher's sleep, 10 ms of messages at a time, and not ~50 ms
-        of them across the publisher's next wake-up (which then waited up to CPython's 5 ms
-        switch interval)."""
+    def nudge(self, until: float = math.inf) -> None:
+        """Have the writer thread drain the queue now rather than on its own 50 ms tick, and
+        stop by `until` (time.monotonic()), after at least MIN_SLICE of work: what is left
+        waits for the next nudge (`behind`). The node's publisher calls this as it goes to
+        sleep, with the time it wakes up: the writer holds the GIL in that sleep and not across
+        the wake-up, where the publisher would wait for it up to CPython's 5 ms switch
+        interval."""
+        self._until = until
         self._wake.set()
+
+    @property
+    def behind(self) -> bool:
+        """Whether the last drain stopped at its `until` with messages left to write."""
+        return bool(self._carry)
 
     # -- the writer thread ------------------------------------------------------------------
     def _channel(self, topic: str) -> int:
@@ -321,20 +331,32 @@ class Recorder:
             case JointSlots(slots=slots):
                 self._encoder = self._encoder_for(self._encoder, slots)
 
-    def _drain(self) -> None:
+    def _drain(self, until: float = math.inf) -> bool:
+        """Write what is queued, in order, until `until` (but for MIN_SLICE and one item at
+        least: a writer always nudged late still gets on). False when it stopped there with
+        items left; they stay in _carry, ahead of the queue, for the next drain."""
+        until = max(until, time.monotonic() + MIN_SLICE)
+        carry = self._carry
+        wrote = False
         while True:
-            with self._lock:
-                if not self._queue:
-                    return
-                items = list(self._queue)
-                self._queue.clear()
-            try:
-                encoded = self._encode_loops(items)
-            except Exception:  # noqa: BLE001 - each batch then meets its error on its own below
-                encoded = {}
-            for item in items:
+            if not carry:
+                with self._lock:
+                    if not self._queue:
+                        return True
+                    items = list(self._queue)
+                    self._queue.clear()
                 try:
-                    self._handle(item, encoded.get(id(item)))
+                    encoded = self._encode_loops(items)
+                except Exception:  # noqa: BLE001 - each batch then meets its error on its own
+                    encoded = {}
+                carry.extend((item, encoded.get(id(item))) for item in items)
+            while carry:
+                if wrote and time.monotonic() >= until:
+                    return False
+                wrote = True
+                item, encoded_item = carry.popleft()
+                try:
+                    self._handle(item, encoded_item)
                 finally:
                     if item.pending:
                         with self._lock:
@@ -386,9 +408,13 @@ class Recorder:
             while True:
                 self._wake.wait(min(0.05, self.flush_interval))
                 self._wake.clear()
+                until, self._until = self._until, math.inf
                 closing = self._closing
-                self._drain()
-                if time.monotonic() >= next_flush:
+                done = self._drain(math.inf if closing else until)
+                now = time.monotonic()
+                # the chunk is finished in a drain that got through (its time is the nudger's
+                # sleep), or one flush_interval late at the latest
+                if now >= next_flush and (done or now >= next_flush + self.flush_interval):
                     self._flush()
                     next_flush = time.monotonic() + self.flush_interval
                 self.writer_cpu = time.thread_time() - t_cpu
@@ -400,6 +426,7 @@ class Recorder:
                 self.dropped += self._pending
                 self._pending = 0
                 self._queue.clear()
+                self._carry.clear()
             print(f"rci_driver recorder: writing {self.mcap_path} failed: "
                   f"{type(e).__name__}: {e}", file=sys.stderr)
 

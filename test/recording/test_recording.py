@@ -302,6 +302,38 @@ def test_loop_batches_between_published_messages_are_encoded_together(tmp_path, 
     assert ids == records["state"]["message_id"].tolist()
 
 
+def test_a_drain_stops_by_its_until_and_the_next_goes_on_in_order(tmp_path, monkeypatch):
+    """Recorder.nudge(until): a drain writes for MIN_SLICE (and one item) at least, then stops
+    by `until` with the rest kept (`behind`), ahead of what is queued later; nothing is lost
+    or reordered. The drains are the test's own here (no writer thread), so are the slices."""
+    monkeypatch.setattr(Recorder, "_run", lambda self: None)
+    rec = Recorder(tmp_path, "sliced", model=MODEL, flush_interval=10.0, fsync=False)
+    records = log_records(2000, time.time())
+    t0 = time.time_ns()
+
+    def queue(lo: int, hi: int) -> None:
+        for i in range(lo, hi, 2):  # as the publisher thread queues them
+            assert rec.write_loop_records(records[i:i + 2])
+            assert rec.write("joint_states", joint_state(i, t0 + i * 1_000_000), t0 + i * 1_000_000)
+
+    queue(0, 1000)  # 1500 messages: far more than MIN_SLICE of writing
+    assert rec._drain(until=0.0) is False  # long past: MIN_SLICE of writing, then stop
+    assert rec.behind and rec.written < 1500, rec.written
+    queue(1000, 2000)
+    drains = 1
+    while not rec._drain(until=0.0):
+        drains += 1
+        assert drains < 100_000, "a drain wrote nothing"
+    assert not rec.behind and rec.written == 3000 and rec.queued == 0
+    rec.close()
+    with reader(rec.path) as r:
+        got = [(c.topic, r.deserialize(raw, c.msgtype)) for c, _t, raw in r.messages()]
+    ids = [m.message_id for topic, m in got if topic == "/rci/loop"]
+    positions = [m.position[0] for topic, m in got if topic == "/joint_states"]
+    assert ids == records["state"]["message_id"].tolist()
+    assert positions == [0.001 * i for i in range(0, 2000, 2)]
+
+
 def test_full_queue_drops_and_counts(tmp_path):
     from std_msgs.msg import String
 
