@@ -8,8 +8,9 @@
 
 Nothing here blocks its caller: every write goes into a bounded queue that a writer thread
 drains; a full queue drops the write and counts it (`dropped`, also stored in the bag at close).
-The writer finishes a chunk at least every `flush_interval` s (and fsyncs), so a process killed
-hard loses only its last chunk: `python -m rci_driver.tools.recover <bag>` reads the rest.
+The writer finishes a chunk at least every `flush_interval` s (and fsyncs; 2 x flush_interval
+when nudged drains keep stopping short, see nudge), so a process killed hard loses only its last
+chunk: `python -m rci_driver.tools.recover <bag>` reads the rest.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ RECORDER_METADATA = "rci_recorder"  # MCAP metadata record with the recorder's c
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE, "": CompressionType.NONE}
 LIBRARY = "rci_driver.recording"
+# the same text as yaml.SafeDumper's, libyaml's emitter when PyYAML has it: 2.6x faster (a
+# goal's request and result are written from the executor's thread, the GIL held)
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 MIN_SLICE = 0.0005  # s: a nudged drain writes at least this long, whatever its `until`
 
 
@@ -72,8 +76,8 @@ def to_plain(value):
 
 
 def one_line_yaml(value) -> str:
-    return yaml.safe_dump(to_plain(value), default_flow_style=True, width=1 << 30,
-                          sort_keys=False).strip()
+    return yaml.dump(to_plain(value), Dumper=_DUMPER, default_flow_style=True, width=1 << 30,
+                     sort_keys=False).strip()
 
 
 def service_type_of(request_msg) -> str:

@@ -334,6 +334,20 @@ def test_a_drain_stops_by_its_until_and_the_next_goes_on_in_order(tmp_path, monk
     assert positions == [0.001 * i for i in range(0, 2000, 2)]
 
 
+def test_service_yaml_is_safe_dumpers_text_and_reads_back():
+    """one_line_yaml (libyaml's emitter when there) writes what yaml.safe_dump writes, for the
+    strings YAML must quote and the floats it must keep, and safe_load reads it back."""
+    from rci_driver.recording.writer import one_line_yaml
+
+    value = {"a": "yes", "b": "", "c": "a: b", "d": "µs ü", "e": [], "f": {}, "h": "it's",
+             "g": [1.0000000000000002, -0.0, 1e300, 5e-324], "i": "line\nbreak", "k": None,
+             "l": True, "m": "  lead", "n": "#x", "o": "[x]", "q": "null", "r": "0o17", "s": "~"}
+    text = one_line_yaml(value)
+    assert text == yaml.safe_dump(value, default_flow_style=True, width=1 << 30,
+                                  sort_keys=False).strip()
+    assert yaml.safe_load(text) == value
+
+
 def test_full_queue_drops_and_counts(tmp_path):
     from std_msgs.msg import String
 
