@@ -290,7 +290,8 @@ class Recorder:
 
     @property
     def behind(self) -> bool:
-        """Whether the last drain stopped at its `until` with messages left to write."""
+        """Whether items taken from the queue are not written yet: the last drain stopped at its
+        `until` (or one is running)."""
         return bool(self._carry)
 
     # -- the writer thread ------------------------------------------------------------------
