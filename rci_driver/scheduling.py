@@ -6,12 +6,10 @@ and say exactly what we got so diagnostics can show it.
 
 from __future__ import annotations
 
-import ctypes
 import fcntl
 import gc
 import os
 import platform
-import resource
 import tempfile
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -25,7 +23,6 @@ class RealtimeStatus:
     priority: int
     cpu: int | None  # the core the loop is pinned to, if any
     problem: str  # empty, or why something was not granted
-    memory_locked: bool = False  # the process's pages kept in RAM (lock_memory)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -35,8 +32,6 @@ class RealtimeStatus:
         s += f", kernel {'PREEMPT_RT' if self.kernel_realtime else self.kernel_preempt}"
         if self.cpu is not None:
             s += f", pinned to CPU {self.cpu}"
-        if self.memory_locked:
-            s += ", memory locked"
         return s + (f" ({self.problem})" if self.problem else "")
 
 
@@ -85,56 +80,9 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
             pinned = cpu
         except (OSError, ValueError) as e:
             problems.append(f"affinity to CPU {cpu} refused: {e}")
-    locked = False
-    if fifo:
-        locked, why = lock_memory()
-        if not locked:
-            problems.append(why)
     if not rt:
         problems.append("kernel is not PREEMPT_RT (/sys/kernel/realtime is not 1)")
-    return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems),
-                          locked)
-
-
-_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # <sys/mman.h> (Linux)
-_CAP_IPC_LOCK = 14
-_memory_lock: tuple[bool, str] | None = None  # lock_memory's answer, once per process
-
-
-def can_lock_memory() -> bool:
-    """CAP_IPC_LOCK, or no RLIMIT_MEMLOCK: with a finite limit, MCL_FUTURE would make every
-    allocation past it fail, far from here."""
-    if resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] == resource.RLIM_INFINITY:
-        return True
-    try:
-        with open("/proc/self/status") as f:
-            caps = next(line for line in f if line.startswith("CapEff:"))
-        return bool(int(caps.split()[1], 16) >> _CAP_IPC_LOCK & 1)
-    except (OSError, StopIteration, ValueError):
-        return False
-
-
-def lock_memory() -> tuple[bool, str]:
-    """Keep this process's pages in RAM once touched (mlockall with MCL_CURRENT | MCL_FUTURE |
-    MCL_ONFAULT: nothing is faulted in ahead, nothing touched is reclaimed). A page the kernel
-    reclaimed costs its next touch a major fault, a read from disk of milliseconds: inside a
-    1 kHz cycle, a run of missed cycles. This VM pages out cold memory (a DAMON pageout
-    scheme; /proc/vmstat's workingset_refault_file grew by millions). (locked, why not);
-    asked again, the first answer."""
-    global _memory_lock
-    if _memory_lock is not None:
-        return _memory_lock
-    if not can_lock_memory():
-        limit = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
-        _memory_lock = (False, f"memory not locked: RLIMIT_MEMLOCK is {limit // 1024} KiB and "
-                        "no CAP_IPC_LOCK; grant memlock unlimited in /etc/security/limits.conf")
-        return _memory_lock
-    libc = ctypes.CDLL(None, use_errno=True)  # the process's own symbols: libc's among them
-    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
-        _memory_lock = (True, "")
-    else:
-        _memory_lock = (False, f"memory not locked: mlockall: {os.strerror(ctypes.get_errno())}")
-    return _memory_lock
+    return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems))
 
 
 def make_normal() -> None:

@@ -12,7 +12,6 @@ from rci_driver.scheduling import (
     SPIN_PRIORITY,
     SpinClaim,
     SpinPriority,
-    can_lock_memory,
     make_normal,
     make_realtime,
     spin_slots,
@@ -98,29 +97,3 @@ def test_spin_slots_are_one_fewer_than_the_cores_and_held_once_each():
     finally:
         for c in claims:
             c.release()
-
-
-def locked_kib() -> int:
-    with open("/proc/self/status") as f:
-        return int(next(line for line in f if line.startswith("VmLck:")).split()[1])
-
-
-def test_a_realtime_process_keeps_its_memory_in_ram_where_nothing_can_fail_later():
-    """make_realtime locks the process's pages (mlockall, as they are touched) where that
-    cannot make a later allocation fail (CAP_IPC_LOCK, or no RLIMIT_MEMLOCK); elsewhere its
-    status says why not, and nothing is locked."""
-    def run():
-        try:
-            return make_realtime(10)
-        finally:
-            make_normal()
-
-    status = in_thread(run)
-    if not status.fifo:
-        pytest.skip("SCHED_FIFO is not granted here")
-    if can_lock_memory():
-        assert status.memory_locked and "memory locked" in status.summary()
-        assert locked_kib() > 0
-    else:
-        assert not status.memory_locked and "RLIMIT_MEMLOCK" in status.problem
-        assert locked_kib() == 0
