@@ -6,6 +6,7 @@ and say exactly what we got so diagnostics can show it.
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import gc
 import os
@@ -23,6 +24,7 @@ class RealtimeStatus:
     priority: int
     cpu: int | None  # the core the loop is pinned to, if any
     problem: str  # empty, or why something was not granted
+    memory_locked: bool = False  # the process's mapped pages kept in RAM (lock_memory)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -32,6 +34,8 @@ class RealtimeStatus:
         s += f", kernel {'PREEMPT_RT' if self.kernel_realtime else self.kernel_preempt}"
         if self.cpu is not None:
             s += f", pinned to CPU {self.cpu}"
+        if self.memory_locked:
+            s += ", memory locked"
         return s + (f" ({self.problem})" if self.problem else "")
 
 
@@ -80,9 +84,40 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
             pinned = cpu
         except (OSError, ValueError) as e:
             problems.append(f"affinity to CPU {cpu} refused: {e}")
+    locked = False
+    if fifo:
+        locked, why = lock_memory()
+        if not locked:
+            problems.append(why)
     if not rt:
         problems.append("kernel is not PREEMPT_RT (/sys/kernel/realtime is not 1)")
-    return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems))
+    return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems),
+                          locked)
+
+
+_MCL_CURRENT, _MCL_ONFAULT = 1, 4  # <sys/mman.h> (Linux)
+_memory_lock: tuple[bool, str] | None = None  # lock_memory's answer, once per process
+
+
+def lock_memory() -> tuple[bool, str]:
+    """Keep the pages of what this process has mapped now in RAM once touched (mlockall with
+    MCL_CURRENT | MCL_ONFAULT): the code of Python, numpy and ours is then never reclaimed, so
+    the loop never waits on a read from disk for it (a major fault inside a late answer,
+    bench_loop in session 15: 1.7 ms, a run of 3 missed cycles; this VM pages out cold file
+    pages, a DAMON pageout scheme). Nothing is faulted in ahead, and what is mapped later is not
+    locked (no MCL_FUTURE: no later allocation can fail on RLIMIT_MEMLOCK or pay for a lock).
+    Called once per process, after its imports, by the first make_realtime that got SCHED_FIFO.
+    (locked, why not); asked again, the first answer."""
+    global _memory_lock
+    if _memory_lock is None:
+        libc = ctypes.CDLL(None, use_errno=True)  # the process's own symbols: libc's among them
+        if libc.mlockall(_MCL_CURRENT | _MCL_ONFAULT) == 0:
+            _memory_lock = (True, "")
+        else:
+            _memory_lock = (False, f"memory not locked: mlockall: "
+                            f"{os.strerror(ctypes.get_errno())}; grant memlock unlimited in "
+                            "/etc/security/limits.conf")
+    return _memory_lock
 
 
 def make_normal() -> None:

@@ -3,7 +3,9 @@ priority a loop busy-waits at (SpinPriority). Real syscalls and lock files, no s
 
 from __future__ import annotations
 
+import mmap
 import os
+import resource
 import threading
 
 import pytest
@@ -97,3 +99,44 @@ def test_spin_slots_are_one_fewer_than_the_cores_and_held_once_each():
     finally:
         for c in claims:
             c.release()
+
+
+def locked_kib() -> int:
+    with open("/proc/self/status") as f:
+        return int(next(line for line in f if line.startswith("VmLck:")).split()[1])
+
+
+def may_lock_memory() -> bool:
+    """RLIMIT_MEMLOCK unlimited, or CAP_IPC_LOCK (root): mlockall cannot be refused."""
+    if resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] == resource.RLIM_INFINITY:
+        return True
+    with open("/proc/self/status") as f:
+        caps = next(line for line in f if line.startswith("CapEff:"))
+    return bool(int(caps.split()[1], 16) >> 14 & 1)  # CAP_IPC_LOCK
+
+
+def test_a_realtime_process_keeps_what_it_has_mapped_in_ram_and_nothing_mapped_later():
+    """make_realtime, granted SCHED_FIFO, locks the pages of what the process has mapped
+    (MCL_CURRENT, as they are touched), and not what it maps later (no MCL_FUTURE: no later
+    allocation can fail on the lock limit); refused, its status says why."""
+    def run():
+        try:
+            return make_realtime(10)
+        finally:
+            make_normal()
+
+    status = in_thread(run)
+    if not status.fifo:
+        pytest.skip("SCHED_FIFO is not granted here")
+    if not may_lock_memory():
+        assert not status.memory_locked and "memory not locked: mlockall" in status.problem
+        return
+    assert status.memory_locked and "memory locked" in status.summary(), status.problem
+    before = locked_kib()
+    assert before > 0
+    later = mmap.mmap(-1, 64 << 20)  # 64 MiB mapped after the lock
+    try:
+        later[:: mmap.PAGESIZE] = b"x" * (len(later) // mmap.PAGESIZE)  # and touched
+        assert locked_kib() - before < 1024
+    finally:
+        later.close()
