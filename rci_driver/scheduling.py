@@ -96,28 +96,47 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
 
 
 _MCL_CURRENT, _MCL_ONFAULT = 1, 4  # <sys/mman.h> (Linux)
+_MADV_POPULATE_READ = 22  # Linux 5.14
 _memory_lock: tuple[bool, str] | None = None  # lock_memory's answer, once per process
 
 
 def lock_memory() -> tuple[bool, str]:
-    """Keep the pages of what this process has mapped now in RAM once touched (mlockall with
-    MCL_CURRENT | MCL_ONFAULT): the code of Python, numpy and ours is then never reclaimed, so
-    the loop never waits on a read from disk for it (a major fault inside a late answer,
-    bench_loop in session 15: 1.7 ms, a run of 3 missed cycles; this VM pages out cold file
-    pages, a DAMON pageout scheme). Nothing is faulted in ahead, and what is mapped later is not
-    locked (no MCL_FUTURE: no later allocation can fail on RLIMIT_MEMLOCK or pay for a lock).
-    Called once per process, after its imports, by the first make_realtime that got SCHED_FIFO.
-    (locked, why not); asked again, the first answer."""
+    """Keep what this process has mapped now in RAM: mlockall(MCL_CURRENT | MCL_ONFAULT), then
+    every page of its file mappings (the code and read-only data of Python, numpy, Pinocchio
+    and ours) read in, so that none is ever read from disk inside a cycle (a major fault in a
+    late answer, bench_loop in session 15: 1.7 and 2.4 ms, a run of 3 and of 4 missed cycles;
+    this VM pages out cold file pages, a DAMON pageout scheme, and a page first touched after
+    the lock had been reclaimed before it). Anonymous memory is locked as it is touched, none
+    faulted in ahead; what is mapped later is not locked (no MCL_FUTURE: no later allocation
+    can fail on RLIMIT_MEMLOCK or pay for a lock). Called once per process, after its imports,
+    by the first make_realtime that got SCHED_FIFO. (locked, why not); asked again, the first
+    answer."""
     global _memory_lock
     if _memory_lock is None:
         libc = ctypes.CDLL(None, use_errno=True)  # the process's own symbols: libc's among them
         if libc.mlockall(_MCL_CURRENT | _MCL_ONFAULT) == 0:
             _memory_lock = (True, "")
+            _read_in_file_mappings(libc)
         else:
             _memory_lock = (False, f"memory not locked: mlockall: "
                             f"{os.strerror(ctypes.get_errno())}; grant memlock unlimited in "
                             "/etc/security/limits.conf")
     return _memory_lock
+
+
+def _read_in_file_mappings(libc) -> None:
+    """Fault in each readable file mapping (madvise MADV_POPULATE_READ): locked on fault, its
+    pages then stay. A kernel without it (EINVAL) leaves them to be locked as they are used."""
+    madvise = libc.madvise
+    madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    with open("/proc/self/maps") as f:
+        maps = f.read().splitlines()
+    for line in maps:
+        fields = line.split(maxsplit=5)
+        if len(fields) < 6 or not fields[5].startswith("/") or fields[1][0] != "r":
+            continue
+        start, end = (int(x, 16) for x in fields[0].split("-"))
+        madvise(start, end - start, _MADV_POPULATE_READ)
 
 
 def make_normal() -> None:
