@@ -101,22 +101,23 @@ _memory_lock: tuple[bool, str] | None = None  # lock_memory's answer, once per p
 
 
 def lock_memory() -> tuple[bool, str]:
-    """Keep what this process has mapped now in RAM: mlockall(MCL_CURRENT | MCL_ONFAULT), then
-    every page of its file mappings (the code and read-only data of Python, numpy, Pinocchio
-    and ours) read in, so that none is ever read from disk inside a cycle (a major fault in a
-    late answer, bench_loop in session 15: 1.7 and 2.4 ms, a run of 3 and of 4 missed cycles;
-    this VM pages out cold file pages, a DAMON pageout scheme, and a page first touched after
-    the lock had been reclaimed before it). Anonymous memory is locked as it is touched, none
-    faulted in ahead; what is mapped later is not locked (no MCL_FUTURE: no later allocation
-    can fail on RLIMIT_MEMLOCK or pay for a lock). Called once per process, after its imports,
-    by the first make_realtime that got SCHED_FIFO. (locked, why not); asked again, the first
-    answer."""
+    """Keep this process's code and anonymous memory in RAM: mlockall(MCL_CURRENT |
+    MCL_ONFAULT), then every mapping of a loaded executable or library (the code and read-only
+    data of Python, numpy, Pinocchio and ours) read in whole, so that none is ever read from
+    disk inside a cycle (a major fault in a late answer, bench_loop in session 15: 1.7 and 2.4
+    ms, a run of 3 and of 4 missed cycles; this VM pages out cold file pages, a DAMON pageout
+    scheme, and a page first touched after the lock had been reclaimed before it). Anonymous
+    memory is locked as it is touched, none faulted in ahead; other file mappings (a dataset a
+    program has mapped, shared memory) are unlocked again, so touching them never pins
+    gigabytes; what is mapped later is not locked (no MCL_FUTURE: no later allocation can fail
+    on RLIMIT_MEMLOCK or pay for a lock). Called once per process, after its imports, by the
+    first make_realtime that got SCHED_FIFO. (locked, why not); asked again, the first answer."""
     global _memory_lock
     if _memory_lock is None:
         libc = ctypes.CDLL(None, use_errno=True)  # the process's own symbols: libc's among them
         if libc.mlockall(_MCL_CURRENT | _MCL_ONFAULT) == 0:
             _memory_lock = (True, "")
-            _read_in_file_mappings(libc)
+            _code_in_data_out(libc)
         else:
             _memory_lock = (False, f"memory not locked: mlockall: "
                             f"{os.strerror(ctypes.get_errno())}; grant memlock unlimited in "
@@ -124,19 +125,24 @@ def lock_memory() -> tuple[bool, str]:
     return _memory_lock
 
 
-def _read_in_file_mappings(libc) -> None:
-    """Fault in each readable file mapping (madvise MADV_POPULATE_READ): locked on fault, its
-    pages then stay. A kernel without it (EINVAL) leaves them to be locked as they are used."""
-    madvise = libc.madvise
+def _code_in_data_out(libc) -> None:
+    """After mlockall: read in each readable mapping of a file this process also maps
+    executable (madvise MADV_POPULATE_READ; locked on fault, its pages then stay; a kernel
+    without it leaves them to be locked as they are used), and unlock the mappings of every
+    other file (munlock)."""
+    madvise, munlock = libc.madvise, libc.munlock
     madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    munlock.argtypes = (ctypes.c_void_p, ctypes.c_size_t)
     with open("/proc/self/maps") as f:
-        maps = f.read().splitlines()
-    for line in maps:
-        fields = line.split(maxsplit=5)
-        if len(fields) < 6 or not fields[5].startswith("/") or fields[1][0] != "r":
-            continue
-        start, end = (int(x, 16) for x in fields[0].split("-"))
-        madvise(start, end - start, _MADV_POPULATE_READ)
+        maps = [line.split(maxsplit=5) for line in f.read().splitlines()]
+    files = [m for m in maps if len(m) == 6 and m[5].startswith("/")]
+    code = {m[5] for m in files if "x" in m[1]}
+    for span, perms, *_, path in files:
+        start, end = (int(x, 16) for x in span.split("-"))
+        if path not in code:
+            munlock(start, end - start)
+        elif perms[0] == "r":
+            madvise(start, end - start, _MADV_POPULATE_READ)
 
 
 def make_normal() -> None:
