@@ -1,5 +1,6 @@
-"""A real-time process's code is read in whole and stays in RAM (scheduling.lock_memory), checked
-in a process of its own: the lock is taken once per process, on what it has mapped then."""
+"""A real-time process's code is read in whole and stays in RAM, a data file it maps is not pinned
+(scheduling.lock_memory), checked in a process of its own: the lock is taken once per process,
+on what it has mapped then."""
 
 from __future__ import annotations
 

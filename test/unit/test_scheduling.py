@@ -116,9 +116,10 @@ def may_lock_memory() -> bool:
 
 
 def test_a_realtime_process_keeps_what_it_has_mapped_in_ram_and_nothing_mapped_later():
-    """make_realtime, granted SCHED_FIFO, locks what the process has mapped (MCL_CURRENT), and
-    not what it maps later (no MCL_FUTURE: no later allocation can fail on the lock limit);
-    refused, its status says why. (Its code read in whole: test/client/test_memory_lock.py.)"""
+    """make_realtime, granted SCHED_FIFO, locks what the process has mapped (MCL_CURRENT; its
+    code read in whole and data files left out: test/client/test_memory_lock.py), and not what
+    it maps later (no MCL_FUTURE: no later allocation can fail on the lock limit); refused, its
+    status says why."""
     def run():
         try:
             return make_realtime(10)
