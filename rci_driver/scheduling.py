@@ -66,13 +66,26 @@ def _dynamic_preempt_mode() -> str:
 
 
 def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
-    """Give the calling thread SCHED_FIFO `priority` (0 = leave it) and pin it to `cpu`."""
+    """Give the calling thread SCHED_FIFO `priority` (0 = leave it) and pin it to `cpu`.
+
+    The set-up a loop needs once comes first, at the thread's own priority: the collector's
+    full pass (gc_settled: 10-12 ms with numpy, Pinocchio and rclpy loaded; the loop's own
+    gc_paused then collects next to nothing) and, the first time in a process, the memory lock
+    (lock_memory, 35-50 ms). At SCHED_FIFO either would hold its core from every other loop and
+    simulator there: two arms, perf sched, both simulators woken 10 and 28 ms late behind one
+    loop's set-up while the other arm ran."""
     rt, preempt = _kernel()
     problems = []
     fifo = False
     if priority > 0:
+        gc_settled()
         try:
+            policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            if _memory_lock is None:  # granted: the lock's first time, back at the old priority
+                os.sched_setscheduler(0, policy, param)
+                lock_memory()
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             fifo = True
         except (PermissionError, OSError) as e:
             problems.append(f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or "
