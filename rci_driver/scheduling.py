@@ -39,7 +39,9 @@ class RealtimeStatus:
         return s + (f" ({self.problem})" if self.problem else "")
 
 
-def _kernel() -> tuple[bool, str]:
+def _kernel() -> tuple[bool, str, str]:
+    """(PREEMPT_RT, the kernel's preemption as the status says it, its mode: none, voluntary,
+    full, lazy or unknown; "none" for a kernel built without preemption)."""
     try:
         with open("/sys/kernel/realtime") as f:
             rt = f.read().strip() == "1"
@@ -47,22 +49,43 @@ def _kernel() -> tuple[bool, str]:
         rt = False
     version = platform.version()
     if "PREEMPT_DYNAMIC" in version and not rt:
-        return rt, f"PREEMPT_DYNAMIC, mode {_dynamic_preempt_mode()}"
+        mode, source = preempt_mode(_read("/sys/kernel/debug/sched/preempt"),
+                                    _read("/proc/cmdline") or "")
+        return rt, f"PREEMPT_DYNAMIC, mode {mode}{source}", mode
     preempt = next((p for p in ("PREEMPT_RT", "PREEMPT") if p in version), "none")
-    return rt, preempt
+    return rt, preempt, "none" if preempt == "none" else "full"
 
 
-def _dynamic_preempt_mode() -> str:
-    """A PREEMPT_DYNAMIC kernel chooses none/voluntary/full at boot (preempt=...); with "none"
-    a real-time thread waits for whatever kernel code runs on its core. The active mode is the
-    one in parentheses in debugfs, which is often not readable."""
+def _read(path: str) -> str | None:
     try:
-        with open("/sys/kernel/debug/sched/preempt") as f:
-            modes = f.read().split()
+        with open(path) as f:
+            return f.read()
     except OSError:
-        return "unknown (/sys/kernel/debug/sched/preempt not readable; see dmesg 'Dynamic Preempt')"
-    active = next((m.strip("()") for m in modes if m.startswith("(")), "unknown")
-    return active
+        return None
+
+
+def preempt_mode(debugfs: str | None, cmdline: str) -> tuple[str, str]:
+    """A PREEMPT_DYNAMIC kernel's mode (none/voluntary/full/lazy) and where it was read: the one
+    in parentheses in debugfs (`debugfs`, often not readable), else the boot's `preempt=`
+    (`cmdline`), else unknown (the build's default)."""
+    if debugfs is not None:
+        return next((m.strip("()") for m in debugfs.split() if m.startswith("(")), "unknown"), ""
+    arg = next((a for a in cmdline.split() if a.startswith("preempt=")), None)
+    if arg is not None:
+        return arg.partition("=")[2], f" ({arg} on the kernel command line)"
+    return "unknown", (" (/sys/kernel/debug/sched/preempt not readable; see dmesg "
+                       "'Dynamic Preempt')")
+
+
+def preemption_problem(mode: str) -> str:
+    """Why kernel code can hold the loop's core, or "": without kernel preemption (mode "none"
+    or "voluntary") a thread woken at real-time priority waits for whatever kernel code runs
+    there to yield (perf sched on the 2-core VM, preempt=none: DAMON's kdamond every 0.5 s,
+    0.3-1 ms, the commonest late wake-up of a loop or simulator)."""
+    if mode not in ("none", "voluntary"):
+        return ""
+    return (f"kernel preemption {mode}: kernel code on the loop's core keeps it until it "
+            "yields; boot with preempt=full or a PREEMPT_RT kernel")
 
 
 def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
@@ -74,7 +97,7 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
     (lock_memory, 35-50 ms). At SCHED_FIFO either would hold its core from every other loop and
     simulator there: two arms, perf sched, both simulators woken 10 and 28 ms late behind one
     loop's set-up while the other arm ran."""
-    rt, preempt = _kernel()
+    rt, preempt, mode = _kernel()
     problems = []
     fifo = False
     if priority > 0:
@@ -104,6 +127,8 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
             problems.append(why)
     if not rt:
         problems.append("kernel is not PREEMPT_RT (/sys/kernel/realtime is not 1)")
+        if kernel_why := preemption_problem(mode):
+            problems.append(kernel_why)
     return RealtimeStatus(rt, preempt, fifo, priority if fifo else 0, pinned, "; ".join(problems),
                           locked)
 

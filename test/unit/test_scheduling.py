@@ -16,6 +16,8 @@ from rci_driver.scheduling import (
     SpinPriority,
     make_normal,
     make_realtime,
+    preempt_mode,
+    preemption_problem,
     spin_slots,
 )
 
@@ -141,3 +143,18 @@ def test_a_realtime_process_keeps_what_it_has_mapped_in_ram_and_nothing_mapped_l
         assert locked_kib() - before < 1024
     finally:
         later.close()
+
+
+def test_the_kernels_preemption_mode_is_read_from_debugfs_else_from_the_boot_command_line():
+    """Without preemption a loop woken at real-time priority waits for kernel code on its core
+    to yield (0.3-1 ms behind kdamond here): the status names the mode, where it was read, and
+    what to boot instead; a preemptible kernel is no problem."""
+    assert preempt_mode("none voluntary (full) lazy\n", "preempt=none") == ("full", "")
+    mode, source = preempt_mode(None, "console=ttyS0 quiet preempt=none rdinit=/init")
+    assert (mode, source) == ("none", " (preempt=none on the kernel command line)")
+    mode, source = preempt_mode(None, "console=ttyS0 quiet")
+    assert mode == "unknown" and "not readable" in source
+    assert "kernel preemption none" in preemption_problem("none")
+    assert "preempt=full or a PREEMPT_RT kernel" in preemption_problem("voluntary")
+    assert preemption_problem("full") == preemption_problem("lazy") == ""
+    assert preemption_problem("unknown") == ""
