@@ -62,6 +62,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=d["rt_priority"].default,
                    help="SCHED_FIFO priority of the 1 kHz loop, 0 = none (default %(default)s); "
                         "falls back to normal scheduling with a warning if not permitted")
+    p.add_argument("--tick-priority", type=int, default=None,
+                   help="SCHED_FIFO priority of each cycle's work after the send (requests, "
+                        "physics), below the client loops' so that they preempt it (default: "
+                        "--rt-priority - 1; --rt-priority or more: the whole cycle at it)")
     p.add_argument("--initial-q", type=_joint_list, default=None, metavar="Q1,Q2,...",
                    help="start joint angles in rad (default: a bent, non-singular pose)")
     p.add_argument("--motors-on", action="store_true", help="start powered (default: off)")
@@ -102,7 +106,8 @@ def options_from_args(argv: list[str] | None = None) -> SimOptions:
     return SimOptions(
         model=a.model, address=a.address, port=a.port, udp_port=a.udp_port, client=a.client,
         control_port=a.control_port, any_source=a.any_source, loss_threshold=a.loss_threshold,
-        rt_priority=a.rt_priority, initial_q=a.initial_q, motors_on=a.motors_on, seed=a.seed,
+        rt_priority=a.rt_priority, tick_priority=a.tick_priority,
+        initial_q=a.initial_q, motors_on=a.motors_on, seed=a.seed,
         start_tolerance=a.start_tolerance, strict_start=a.strict_start,
         command_policy=a.command_policy, coast_cycles=a.coast_cycles,
         arm_timeout=a.arm_timeout, reboot_seconds=a.reboot_seconds,

@@ -41,6 +41,10 @@ class SimOptions:
     any_source: bool = False  # accept commands from any address, not only the client's host
     loss_threshold: int = 20  # consecutive missed cycles in a motion before bit 19
     rt_priority: int = 80  # SCHED_FIFO priority of the 1 kHz loop (0 = normal scheduling)
+    # SCHED_FIFO priority of the cycle's work after the send (requests, physics: tick), below
+    # the client loops' (80 by default) so that they preempt it; None = rt_priority - 1;
+    # rt_priority or more = the whole cycle at rt_priority
+    tick_priority: int | None = None
     initial_q: np.ndarray | None = None  # n joint angles (rad); None = default_initial_q
     motors_on: bool = False
     seed: int = 0
@@ -95,6 +99,8 @@ class SimOptions:
             raise ValueError(f"loss_threshold = {self.loss_threshold} must be at least 1")
         if not 0 <= self.rt_priority <= 99:
             raise ValueError(f"rt_priority = {self.rt_priority} must be 0..99 (0 = no SCHED_FIFO)")
+        if self.tick_priority is not None and not 1 <= self.tick_priority <= 99:
+            raise ValueError(f"tick_priority = {self.tick_priority} must be 1..99")
         self.address = resolve_ipv4(self.address, "address", self.allow_non_loopback)
         host = resolve_ipv4(self.client[0], "client", self.allow_non_loopback)
         self.client = (host, int(self.client[1]))

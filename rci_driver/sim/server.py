@@ -10,6 +10,10 @@ Each cycle, at an absolute deadline (monotonic start + k ms):
   2. send the state prepared last cycle (through the fault injector, if any fault is set);
   3. serve TCP requests and control-interface lines;
   4. robot.tick(): run the command, limits, safety, physics; fill the next state.
+At SCHED_FIFO, 3 and 4 run at tick_priority (one below the loop's by default): the 0.2-0.5 ms of
+physics is preempted by the client loops it serves (SCHED_FIFO 80 too) and by other simulators'
+sends, as a controller that is a machine of its own never takes a client's core (two arms, perf
+sched: the loops' late wake-ups most often waited behind a simulator's tick).
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ class SimServer:
         self.running = False
         self.reboot_until = 0.0
         self.realtime = "not started"
+        self._tick_params: tuple[os.sched_param, os.sched_param] | None = None  # (tick, send)
         self.gc_max_us = 0.0
         self.started = time.monotonic()
         self.polls = PollSet(options.address)
@@ -133,6 +138,10 @@ class SimServer:
         status = rt.make_realtime(o.rt_priority) if o.rt_priority > 0 else None
         if status is not None and status.fifo:
             self.realtime = f"SCHED_FIFO {status.priority}"
+            tick = status.priority - 1 if o.tick_priority is None else o.tick_priority
+            if 1 <= tick < status.priority:
+                self._tick_params = (os.sched_param(tick), os.sched_param(status.priority))
+                self.realtime += f", physics at {tick}"
         else:
             _set_timer_slack(1)
             why = status.problem if status is not None else "--rt-priority 0"
@@ -157,6 +166,9 @@ class SimServer:
         compute, latency = timing["compute"], timing["wake_latency"]
         handlers, poll = self.polls.handlers, self.polls.poll
         udp_fd, command_faults = udp.sock.fileno(), self.faults.command
+        lowered = self._tick_params is not None
+        tick_param, send_param = self._tick_params or (None, None)
+        set_param = os.sched_setparam
         deadline = time.monotonic() + period
         try:
             while self.running:
@@ -172,6 +184,8 @@ class SimServer:
                 robot.hold_id = not sent
                 if sent:
                     robot.mark_sent()
+                if lowered:  # the rest of the cycle below the clients' loops
+                    set_param(0, tick_param)
                 for fd, ev in events:
                     h = handlers.get(fd)
                     if h is not None:
@@ -195,6 +209,8 @@ class SimServer:
                     t = time.monotonic()
                     gc.collect(1)
                     self.gc_max_us = max(self.gc_max_us, (time.monotonic() - t) * 1e6)
+                if lowered:
+                    set_param(0, send_param)  # to wake, drain and send at rt_priority
         finally:
             gc.enable()
             self.close()

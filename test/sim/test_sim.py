@@ -6,6 +6,7 @@ rci_driver.protocol, and the bytes checked are the ones the simulator actually s
 
 from __future__ import annotations
 
+import os
 import select
 import socket
 import struct
@@ -104,6 +105,35 @@ def test_stream_rate_and_ids(client):
     elapsed = time.monotonic() - t0
     assert np.all(np.diff(ids) == 1), "message_id must increase by one per cycle"
     assert 0.95 <= elapsed < 10.0, elapsed
+
+
+def test_the_cycles_work_after_the_send_runs_below_the_client_loops_priority(sim):
+    """At SCHED_FIFO 80 the simulator drains and sends; its requests and physics (0.2-0.5 ms a
+    cycle) run at 79, so that a client loop at 80 (the default) woken on its core preempts them
+    instead of waiting. Seen from outside: the simulator's real-time priority, sampled from
+    /proc while it runs pinned to one core and the sampler to another, takes both values."""
+    realtime = status(sim)["realtime"]
+    if not realtime.startswith("SCHED_FIFO"):
+        pytest.skip(f"the simulator has no real-time priority here: {realtime}")
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("one core: a sampler cannot run beside the simulator")
+    assert realtime == "SCHED_FIFO 80, physics at 79"
+    sim_cores = os.sched_getaffinity(sim.pid)
+    mine = os.sched_getaffinity(0)
+    seen: set[int] = set()
+    try:
+        os.sched_setaffinity(sim.pid, {cores[0]})
+        os.sched_setaffinity(0, {cores[1]})
+        stop = time.monotonic() + 5.0
+        while seen != {79, 80} and time.monotonic() < stop:
+            with open(f"/proc/{sim.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            seen.add(int(fields[37]))  # field 40 of proc(5): rt_priority
+    finally:
+        os.sched_setaffinity(0, mine)
+        os.sched_setaffinity(sim.pid, sim_cores)
+    assert seen == {79, 80}
 
 
 def test_state_bytes_at_the_spec_offsets(client, sim):
