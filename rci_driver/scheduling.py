@@ -29,14 +29,23 @@ class RealtimeStatus:
     def as_dict(self) -> dict:
         return asdict(self)
 
-    def summary(self) -> str:
+    @classmethod
+    def from_dict(cls, d: dict) -> RealtimeStatus:
+        """Back from as_dict() (the loop's process reports it so)."""
+        return cls(**d)
+
+    def granted(self) -> str:
+        """What the loop got: its scheduling, the kernel, the pinning, the memory lock."""
         s = f"SCHED_FIFO {self.priority}" if self.fifo else "normal scheduling"
         s += f", kernel {'PREEMPT_RT' if self.kernel_realtime else self.kernel_preempt}"
         if self.cpu is not None:
             s += f", pinned to CPU {self.cpu}"
         if self.memory_locked:
             s += ", memory locked"
-        return s + (f" ({self.problem})" if self.problem else "")
+        return s
+
+    def summary(self) -> str:
+        return self.granted() + (f" ({self.problem})" if self.problem else "")
 
 
 def _kernel() -> tuple[bool, str, str]:

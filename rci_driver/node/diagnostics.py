@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from rci_driver import protocol as wire
+from rci_driver.scheduling import RealtimeStatus
 from rci_msgs.msg import LinkStatistics
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -152,10 +153,8 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
     rt = inp.realtime
     fifo, kernel_rt = bool(rt.get("fifo")), bool(rt.get("kernel_realtime"))
     level = OK if fifo and kernel_rt else WARN
-    message = (f"{'SCHED_FIFO ' + str(rt.get('priority')) if fifo else 'normal scheduling'}, "
-               f"kernel {'PREEMPT_RT' if kernel_rt else rt.get('kernel_preempt', '?')}")
-    out.append(_status("realtime", level, message + (f" ({rt['problem']})" if rt.get("problem")
-                                                     else ""), rt, hw))
+    message = RealtimeStatus.from_dict(rt).summary() if rt else "not started"
+    out.append(_status("realtime", level, message, rt, hw))
     # -- controller ---------------------------------------------------------------------------
     values = {"active": inp.controller or "none", "status": inp.controller_status,
               "dropped commands": inp.dropped_commands, "last dropped": inp.last_drop or "-"}

@@ -33,6 +33,7 @@ from rci_driver.node.tf_publisher import TfPublisher
 from rci_driver.node.trajectory import TrajectoryServer
 from rci_driver.realtime.loop import LoopConfig, LoopPolicy
 from rci_driver.realtime.rtprocess import RealtimeProcess
+from rci_driver.scheduling import RealtimeStatus
 from rci_driver.shaping import ShapingConfig
 from rci_driver.spec import load_spec
 from rci_msgs.msg import ControllerState, IOState, LinkStatistics
@@ -91,12 +92,10 @@ class Driver:
                                    source_port=None if c["state_source_port"] < 0
                                    else c["state_source_port"])
         self.realtime = self.rtp.start()
-        rt = self.realtime
-        sched = f"SCHED_FIFO {rt['priority']}" if rt["fifo"] else "normal"
-        kernel = "PREEMPT_RT" if rt["kernel_realtime"] else rt["kernel_preempt"]
-        text = f"real-time loop: {sched} scheduling, kernel {kernel}"
-        if rt["problem"]:
-            self.log.warn(f"{text}; {rt['problem']} (commands may be late: see diagnostics)")
+        rt = RealtimeStatus.from_dict(self.realtime)
+        text = f"real-time loop: {rt.granted()}"
+        if rt.problem:
+            self.log.warn(f"{text}; {rt.problem} (commands may be late: see diagnostics)")
         else:
             self.log.info(text)
         self.reader = StatusReader(self.rtp)

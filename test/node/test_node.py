@@ -199,6 +199,8 @@ def test_diagnostics_link_statistics_controller_state(rig):
     assert robot["robot mode"] == "IDLE" and robot["error bits"] == "none"
     rt = {kv.key: kv.value for kv in names["rci_driver: realtime"].values}
     assert "fifo" in rt and "kernel_realtime" in rt
+    # the loop's RealtimeStatus as its summary() says it (the test node: realtime.priority 0)
+    assert names["rci_driver: realtime"].message.startswith("normal scheduling, kernel ")
     ls = link.wait(timeout=5.0)
     assert ls.realtime_scheduling is False  # the test node runs with realtime.priority 0
     assert 0.0 <= ls.success_rate <= 1.0

@@ -12,6 +12,7 @@ import pytest
 
 from rci_driver.scheduling import (
     SPIN_PRIORITY,
+    RealtimeStatus,
     SpinClaim,
     SpinPriority,
     make_normal,
@@ -158,3 +159,13 @@ def test_the_kernels_preemption_mode_is_read_from_debugfs_else_from_the_boot_com
     assert "preempt=full or a PREEMPT_RT kernel" in preemption_problem("voluntary")
     assert preemption_problem("full") == preemption_problem("lazy") == ""
     assert preemption_problem("unknown") == ""
+
+
+def test_a_realtime_status_reads_the_same_after_a_trip_through_its_dict():
+    """The loop's process reports its status as a dict (Ready); the node's log and diagnostics
+    read it back and say what the Python API's summary() says, memory lock included."""
+    st = RealtimeStatus(False, "PREEMPT", True, 80, 1, "kernel is not PREEMPT_RT", True)
+    back = RealtimeStatus.from_dict(st.as_dict())
+    assert back == st
+    assert back.granted() == "SCHED_FIFO 80, kernel PREEMPT, pinned to CPU 1, memory locked"
+    assert back.summary() == back.granted() + " (kernel is not PREEMPT_RT)"
