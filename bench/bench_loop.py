@@ -88,11 +88,11 @@ def run_baseline(robot: Robot, seconds: float, priority: int) -> np.ndarray:
     udp.drain()
     udp.recv_state(state, 0.1)
     cmd["q_c"] = state["q"]
-    if priority:
-        make_realtime(priority)
     perf = time.perf_counter_ns
     i = 0
-    with gc_paused():
+    with gc_paused():  # its full pass before the raise, as the loop's (run_controller)
+        if priority:
+            make_realtime(priority)
         while i < n:
             if not udp.recv_state(state, 0.002):
                 continue

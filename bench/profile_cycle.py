@@ -138,10 +138,10 @@ def main() -> None:
 
         loop._warm = counted_warm
         steal0 = host_steal_s()
-        if args.priority or args.cpu is not None:
-            print(make_realtime(args.priority, args.cpu).summary())
         try:
-            with gc_paused():
+            with gc_paused():  # its full pass before the raise, as run_controller's
+                if args.priority or args.cpu is not None:
+                    print(make_realtime(args.priority, args.cpu).summary())
                 loop.run(CallbackController(wave, OutputKind.JOINT))
         finally:
             make_normal()

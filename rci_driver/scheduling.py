@@ -100,17 +100,15 @@ def preemption_problem(mode: str) -> str:
 def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
     """Give the calling thread SCHED_FIFO `priority` (0 = leave it) and pin it to `cpu`.
 
-    The set-up a loop needs once comes first, at the thread's own priority: the collector's
-    full pass (gc_settled: 10-12 ms with numpy, Pinocchio and rclpy loaded; the loop's own
-    gc_paused then collects next to nothing) and, the first time in a process, the memory lock
-    (lock_memory, 35-50 ms). At SCHED_FIFO either would hold its core from every other loop and
-    simulator there: two arms, perf sched, both simulators woken 10 and 28 ms late behind one
-    loop's set-up while the other arm ran."""
+    The first time in a process, the memory lock (lock_memory, 35-50 ms) is taken at the
+    thread's own priority before the raise: at SCHED_FIFO it would hold its core from every
+    other loop and simulator there (two arms, perf sched: both simulators woken 28 ms late
+    behind one loop's lock while the other arm ran). So is the collector's full pass (10-12 ms):
+    a loop enters gc_paused, which collects, before it calls this."""
     rt, preempt, mode = _kernel()
     problems = []
     fifo = False
     if priority > 0:
-        gc_settled()
         try:
             policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -202,7 +200,10 @@ def make_normal() -> None:
 
 @contextmanager
 def gc_paused():
-    """Collect once, then keep the collector off the hot path until the block ends."""
+    """Collect once, then keep the collector off the hot path until the block ends. Entered
+    before make_realtime: the full pass (10-12 ms with numpy, Pinocchio and rclpy loaded) at
+    SCHED_FIFO would hold its core from every other loop and simulator there (perf sched, two
+    arms: both simulators woken 9.7 ms late behind one loop's collection)."""
     was = gc.isenabled()
     gc_settled()
     gc.disable()

@@ -50,23 +50,23 @@ def run_controller(robot, controller: Controller, config: LoopConfig | None = No
     """Run one motion (start_move must have been called), then StopMove. Raises ControlError."""
     loop = RealtimeLoop(robot.udp, robot.spec, loop_config_for(robot, config))
     robot.last_loop = loop
-    robot.last_realtime = make_realtime(priority) if priority else None
-    try:
-        with gc_paused():
-            final = loop.run(controller)
-        # no missed cycles before StopMove: the hold's thread is made at the loop's priority
-        # (a thread inherits it), since at normal priority a busy core delays it by ms
-        with HoldUntilStopped(robot.udp, loop.command_record):
-            robot.stop_move()
-    except BaseException:
+    with gc_paused():  # its full pass at the caller's priority, before the raise
+        robot.last_realtime = make_realtime(priority) if priority else None
         try:
-            robot.stop_move()
-        except RciError:
-            pass
-        raise
-    finally:
-        if priority:
-            make_normal()
+            final = loop.run(controller)
+            # no missed cycles before StopMove: the hold's thread is made at the loop's
+            # priority (a thread inherits it), since at normal priority a busy core delays it
+            with HoldUntilStopped(robot.udp, loop.command_record):
+                robot.stop_move()
+        except BaseException:
+            try:
+                robot.stop_move()
+            except RciError:
+                pass
+            raise
+        finally:
+            if priority:
+                make_normal()
     return final
 
 
@@ -180,13 +180,13 @@ class JointStreamer:
     def _run(self) -> None:
         self.loop = RealtimeLoop(self.robot.udp, self.robot.spec,
                                  loop_config_for(self.robot, self.config))
-        self.realtime = make_realtime(self.priority) if self.priority else None
-        self._started.set()
-        try:
-            with gc_paused():
+        with gc_paused():  # its full pass at normal priority, before the raise
+            self.realtime = make_realtime(self.priority) if self.priority else None
+            self._started.set()
+            try:
                 self.loop.run(self._controller)
-        except BaseException as e:  # noqa: BLE001 - handed to the caller in stop()
-            self.error = e
+            except BaseException as e:  # noqa: BLE001 - handed to the caller in stop()
+                self.error = e
 
     @property
     def running(self) -> bool:

@@ -268,12 +268,12 @@ class _Child:
                 importlib.import_module(factory.partition(":")[0])
             except Exception:  # noqa: BLE001, S110 - reported when the controller is built
                 pass
-        rt = make_realtime(self.cfg["priority"], self.cfg["cpu"])
-        self._set(fifo=int(rt.fifo), priority=rt.priority)
-        self._send(Ready(rt.as_dict()))
         lost, wait = self.config.lost_timeout, 0.05
         waits, lost_waits = 0, self.config.lost_waits(wait)  # as the loop judges it
-        with gc_paused():
+        with gc_paused():  # its full pass at normal priority, before the raise
+            rt = make_realtime(self.cfg["priority"], self.cfg["cpu"])
+            self._set(fifo=int(rt.fifo), priority=rt.priority)
+            self._send(Ready(rt.as_dict()))
             while not self._quit:
                 if self._pending is not None:
                     request, self._pending = self._pending, None

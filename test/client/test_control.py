@@ -6,6 +6,7 @@ Tolerances stated here are the ones the README quotes: move_j ends within 2e-3 r
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import subprocess
@@ -371,6 +372,29 @@ def test_a_spinning_loop_answers_at_its_own_priority(sim, robot, spin_low):
         pytest.skip("SCHED_FIFO is not granted here")
     assert robot.last_loop.spinning, "no spin slot: another loop on this machine holds it"
     assert set(seen) == {PRIO}
+    assert errors(sim) == []
+
+
+def test_the_collectors_full_pass_runs_before_the_loop_is_raised_to_realtime(sim, robot):
+    """control() collects once before its cycles (gc_paused): at the caller's priority, not at
+    SCHED_FIFO, where its 10-12 ms would hold a core from every other loop and simulator on it;
+    none runs while the loop is real-time. (gc.callbacks sees every full collection.)"""
+    q0 = robot.read_state().q.copy()
+    full: list[int] = []
+
+    def seen(phase, info):
+        if phase == "start" and info["generation"] == 2:
+            full.append(os.sched_getscheduler(0))
+
+    robot.start_move(CM.JOINT_POSITION, MM.JOINT_POSITION)
+    gc.callbacks.append(seen)
+    try:
+        control.control(robot, lambda state, dt: MotionFinished(q0), priority=PRIO)
+    finally:
+        gc.callbacks.remove(seen)
+    if robot.last_realtime is None or not robot.last_realtime.fifo:
+        pytest.skip("SCHED_FIFO is not granted here")
+    assert full and set(full) == {os.SCHED_OTHER}, full
     assert errors(sim) == []
 
 

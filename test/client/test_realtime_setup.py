@@ -1,5 +1,7 @@
-"""make_realtime's set-up (the collector's full pass, the memory lock) runs before the thread is
-raised to SCHED_FIFO, checked in a process of its own: the lock is taken once per process."""
+"""make_realtime's memory lock is taken before the thread is raised to SCHED_FIFO, checked in a
+process of its own: the lock is taken once per process. (The collector's full pass before the
+raise: test_control.py, test_the_collectors_full_pass_runs_before_the_loop_is_raised_to_realtime.)
+"""
 
 from __future__ import annotations
 
@@ -10,9 +12,10 @@ import sys
 
 import pytest
 
-# In a fresh interpreter: the scheduling policy of the calling thread at each full collection
-# (gc.callbacks) and when the memory lock does its work (lock_memory, watched and called
-# through), while make_realtime(10) runs in a thread; then the policy it leaves.
+# In a fresh interpreter: the scheduling policy of the calling thread when the memory lock does
+# its work (lock_memory, watched and called through) and at any full collection (gc.callbacks:
+# none, make_realtime leaves the collector alone), while make_realtime(10) runs in a thread; then
+# the policy it leaves.
 _CHILD = r"""
 import gc, json, os, threading
 import numpy
@@ -40,10 +43,11 @@ print(json.dumps(seen))
 """
 
 
-def test_the_set_up_of_a_realtime_loop_runs_before_its_priority_is_raised():
-    """At SCHED_FIFO, a 10 ms collection or a 35-50 ms memory lock would hold its core from
-    every other loop and simulator on it (two arms: both simulators woken 10 and 28 ms late);
-    so both run at the thread's own priority, and the thread ends at SCHED_FIFO."""
+def test_the_memory_lock_is_taken_before_the_priority_is_raised():
+    """At SCHED_FIFO the 35-50 ms memory lock would hold its core from every other loop and
+    simulator on it (two arms: both simulators woken 28 ms late); so it runs at the thread's
+    own priority, and the thread ends at SCHED_FIFO. make_realtime does not collect: a freeze
+    without its unfreeze would keep what became garbage later (a test's sockets) for good."""
     done = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 0, done.stderr
@@ -51,5 +55,5 @@ def test_the_set_up_of_a_realtime_loop_runs_before_its_priority_is_raised():
     if not seen["status"]["fifo"]:
         pytest.skip("SCHED_FIFO is not granted here")
     assert seen["after"] == os.SCHED_FIFO
-    assert seen["collections"] == [os.SCHED_OTHER], seen  # one full pass, before the raise
+    assert seen["collections"] == [], seen
     assert seen["lock"] == [os.SCHED_OTHER], seen
