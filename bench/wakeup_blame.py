@@ -43,6 +43,12 @@ def label(pid: int) -> str:
             args = [a.decode(errors="replace") for a in f.read().split(b"\0") if a]
     except OSError:
         return "?"
+    if not args:  # a kernel thread (migration/N, a threaded interrupt): its name
+        try:
+            with open(f"/proc/{pid}/comm") as f:
+                return f"kernel {f.read().strip()}"
+        except OSError:
+            return "?"
     if "rci_driver.sim" in args:
         model = args[args.index("--model") + 1] if "--model" in args[:-1] else "?"
         return f"simulator {model}"
