@@ -155,7 +155,7 @@ class SimServer:
         self.running = True  # before the handlers: a signal from now on must end the loop
         signal.signal(signal.SIGTERM, lambda *_: self.stop())
         signal.signal(signal.SIGINT, lambda *_: self.stop())
-        rt.gc_settled()  # at normal priority (make_realtime's own pass then finds nothing)
+        rt.gc_settled()  # its full pass at normal priority, before the raise
         self._schedule()
         print(f"rci_driver.sim: {o.model} on {o.address} (TCP {o.port}, UDP {o.udp_port}), "
               f"states to {o.client[0]}:{o.client[1]}, control on {o.address}:{o.control_port}, "
