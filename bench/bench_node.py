@@ -3,8 +3,8 @@
 0. the baseline of the same run: a bare echo client (bench_loop's) for min(N, 30) s;
 1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
 2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz and
-   recording on, MoveJoints goals back and forth for N s, a probe process (topic_probe.py)
-   subscribing to both;
+   recording on, a probe process (topic_probe.py) subscribing to both: idle for N/4 s (5 s at
+   least), then MoveJoints goals back and forth for N s;
 3. overload, on purpose: every state topic at 1 kHz (joint_states, robot_state, wrench,
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
@@ -265,12 +265,20 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         c0, k0, t0 = cpu_seconds(pid), cpu_seconds(child) if child else 0.0, time.monotonic()
         probe.clear()
         d0 = published(diag)
-        time.sleep(min(5.0, seconds / 4))
+        # As long as the overload phase (a quarter of the run, 5 s at least): the node's CPU
+        # over single seconds of the idle phase goes 29-50 % with the host's speed (its
+        # real-time child's 10-17 % in step, session 17), and a 5 s window measured the host.
+        per_s = []
+        while time.monotonic() - t0 < max(5.0, seconds / 4):
+            c = cpu_seconds(pid)
+            time.sleep(1.0)
+            per_s.append(cpu_seconds(pid) - c)
         idle_t = time.monotonic() - t0
         got = probe.collect()
         idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
                 "child_cpu": ((cpu_seconds(child) - k0) / idle_t) if child else float("nan"),
-                **topic_figures(got, idle_t), "published": rate(d0, published(diag))}
+                **topic_figures(got, idle_t), "published": rate(d0, published(diag)),
+                "node_cpu_per_s": (min(per_s), max(per_s))}
         # moving: MoveJoints back and forth
         q0 = np.array(rig.sim.control.status()["q"])
         qa, qb = goals(q0)
@@ -434,8 +442,11 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
               f"{d['js_rate']:6.1f}/s, {d['rs_rate']:6.1f}/s")
         print("         skipped (newer state published instead): " + ", ".join(
             f"{k[8:]} {v:.1f}/s" for k, v in pub.items() if k.startswith("skipped ")))
+        spread = d.get("node_cpu_per_s")
         print(f"         CPU: node {d['node_cpu'] * 100:5.1f} %, real-time child "
-              f"{d['child_cpu'] * 100:5.1f} % of one core")
+              f"{d['child_cpu'] * 100:5.1f} % of one core"
+              + (f" (node over single seconds {spread[0] * 100:.0f}-{spread[1] * 100:.0f} %)"
+                 if spread else ""))
     print("latency: header stamp (the loop's receipt of the state) -> DDS reception in the probe "
           "process; [taken: -> the probe's take]")
     for phase, what in (("idle", "idle"), ("moving", "moving"),
