@@ -58,6 +58,7 @@ from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
+SLOWEST = 5  # the node's slowest recorded cycles printed, with where in a move they were
 
 
 def cpu_seconds(pid: int) -> float:
@@ -361,20 +362,27 @@ def link_figures(messages: list) -> dict:
             "last": link[-1]}
 
 
-def recorded_responses(folder: str, wall: tuple[float, float]) -> np.ndarray:
+def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarray, list]:
     """Every cycle's response time (ns) the node's loop sent a command in during the moving
     phase, read back from the node's bag (rosbags, not the driver's own statistics): the same
-    per-cycle figures as the echo's and the client's, not a median of windows."""
+    per-cycle figures as the echo's and the client's, not a median of windows. With them the
+    SLOWEST slowest of those cycles: (s into the phase, µs, commanded cycles since the last
+    one without a command: 0 is a move's first), to tell a move's start from the rest."""
     from rci_driver.recording import bagread
 
     bags = sorted(glob.glob(os.path.join(folder, "**", "*.mcap"), recursive=True))
-    if not bags:
-        return np.zeros(0, dtype=np.int64)
-    cols = bagread.loop_cycles(bags[-1], stride=10**9)  # the light columns only
+    cols = bagread.loop_cycles(bags[-1], stride=10**9) if bags else None  # light columns only
     if cols is None:
-        return np.zeros(0, dtype=np.int64)
-    inside = (cols["t"] >= wall[0]) & (cols["t"] <= wall[1]) & (cols["response_ns"] >= 0)
-    return cols["response_ns"][inside]
+        return np.zeros(0, dtype=np.int64), []
+    t, response = cols["t"], cols["response_ns"]
+    answered = response >= 0
+    idle = np.flatnonzero(~answered)
+    inside = np.flatnonzero((t >= wall[0]) & (t <= wall[1]) & answered)
+    slowest = []
+    for i in inside[np.argsort(response[inside])[::-1][:SLOWEST]]:
+        before = idle[np.searchsorted(idle, i) - 1] if len(idle) and idle[0] < i else -1
+        slowest.append((float(t[i] - wall[0]), float(response[i]) / 1000, int(i - before - 1)))
+    return response[inside], slowest
 
 
 def verdicts(echo_p999: float, p999: float, node: dict, hogged: bool) -> list[str]:
@@ -423,6 +431,8 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
         if len(recorded):
             print(f"node, recorded response {percentiles_us(recorded)}   ({len(recorded)} cycles "
                   f"from its bag)  p99.9 {node_p999 / echo:.1f}x the echo's")
+            print("               slowest: " + ", ".join(
+                f"{us:.1f} µs at {at:.2f} s (move cycle {k})" for at, us, k in node["slowest"]))
         last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
@@ -480,7 +490,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="bench_node_") as bag:
             node = run_node(args.model, args.seconds, args.priority, recording=bag,
                             spin_us=args.spin_us)
-            node["responses"] = recorded_responses(bag, node["moving_wall"])
+            node["responses"], node["slowest"] = recorded_responses(bag, node["moving_wall"])
         s2 = host_steal_s()
     finally:
         if h is not None:
