@@ -49,11 +49,7 @@ class SimOptions:
     motors_on: bool = False
     seed: int = 0
     cycle_time: float = 0.001
-    # µs of busy-wait before each deadline (0 = sleep only). A sleeping cycle wakes when the host
-    # resumes a halted vCPU or kernel code on its core yields (preempt=none): wake-up latency
-    # p99.9 79-86 µs, max 0.6-1.4 ms, against 2 µs and 0.01-0.2 ms spinning (session 17, under
-    # bench_loop's loop). A real controller sends on time; costs a quarter of a core.
-    spin_us: float = 250.0
+    spin_us: float = 0.0  # busy-wait this long before each deadline (0 = sleep only)
     # -- motion start and command acceptance (inferred; sim/inbox.py) ----------------------------
     # "arrival": each cycle runs the newest command that arrived since the last cycle, whatever
     # its id (a repeated id is the client's next sample); "first-per-id": the earlier rule, the

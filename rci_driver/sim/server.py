@@ -148,8 +148,6 @@ class SimServer:
             self.realtime = f"normal scheduling ({why})"
             if status is not None:
                 print(f"rci_driver.sim: warning: no real-time priority: {why}", file=sys.stderr)
-        if o.spin_us > 0:
-            self.realtime += f", spin {o.spin_us:g} µs before each deadline"
 
     def run(self) -> None:
         """The 1 kHz loop, until stop() or SIGTERM/SIGINT."""

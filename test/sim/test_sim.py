@@ -118,7 +118,7 @@ def test_the_cycles_work_after_the_send_runs_below_the_client_loops_priority(sim
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
         pytest.skip("one core: a sampler cannot run beside the simulator")
-    assert realtime == "SCHED_FIFO 80, physics at 79, spin 250 µs before each deadline"
+    assert realtime == "SCHED_FIFO 80, physics at 79"
     sim_cores = os.sched_getaffinity(sim.pid)
     mine = os.sched_getaffinity(0)
     seen: set[int] = set()
@@ -134,21 +134,6 @@ def test_the_cycles_work_after_the_send_runs_below_the_client_loops_priority(sim
         os.sched_setaffinity(0, mine)
         os.sched_setaffinity(sim.pid, sim_cores)
     assert seen == {79, 80}
-
-
-def test_the_wait_before_each_deadline_spins_by_default(sim):
-    """By default the simulator busy-waits the last 250 µs before each deadline (--spin-us), so
-    that a halted vCPU or kernel code on its core does not delay the state: its status says so,
-    and it uses the CPU time of it (idle here: 15 % of a core with --spin-us 0, 43 % spinning)."""
-    assert status(sim)["realtime"].endswith(", spin 250 µs before each deadline")
-    with open(f"/proc/{sim.pid}/stat") as f:
-        c0 = sum(int(x) for x in f.read().rsplit(")", 1)[1].split()[11:13])
-    t0 = time.monotonic()
-    time.sleep(1.0)
-    with open(f"/proc/{sim.pid}/stat") as f:
-        c1 = sum(int(x) for x in f.read().rsplit(")", 1)[1].split()[11:13])
-    share = (c1 - c0) / os.sysconf("SC_CLK_TCK") / (time.monotonic() - t0)
-    assert share >= 0.3, f"the simulator used {share:.0%} of a core; the spin alone is 25 %"
 
 
 def test_state_bytes_at_the_spec_offsets(client, sim):
