@@ -365,9 +365,9 @@ def link_figures(messages: list) -> dict:
 def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarray, list]:
     """Every cycle's response time (ns) the node's loop sent a command in during the moving
     phase, read back from the node's bag (rosbags, not the driver's own statistics): the same
-    per-cycle figures as the echo's and the client's, not a median of windows. With them the
-    SLOWEST slowest of those cycles: (s into the phase, µs, commanded cycles since the last
-    one without a command: 0 is a move's first), to tell a move's start from the rest."""
+    per-cycle figures as the echo's and the client's, not a median of windows; and the SLOWEST
+    slowest of them as (s into the phase, µs, commanded cycles since the last one without a
+    command: 0 is a move's first), to tell a move's start from a stall."""
     from rci_driver.recording import bagread
 
     bags = sorted(glob.glob(os.path.join(folder, "**", "*.mcap"), recursive=True))
