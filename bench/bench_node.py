@@ -269,11 +269,12 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         # As long as the overload phase (a quarter of the run, 5 s at least): the node's CPU
         # over single seconds of the idle phase goes 29-50 % with the host's speed (its
         # real-time child's 10-17 % in step, session 17), and a 5 s window measured the host.
-        per_s = []
+        per_s, last = [], c0
         while time.monotonic() - t0 < max(5.0, seconds / 4):
-            c = cpu_seconds(pid)
             time.sleep(1.0)
-            per_s.append(cpu_seconds(pid) - c)
+            now = cpu_seconds(pid)
+            per_s.append(now - last)
+            last = now
         idle_t = time.monotonic() - t0
         got = probe.collect()
         idle = {"node_cpu": (cpu_seconds(pid) - c0) / idle_t,
@@ -376,11 +377,12 @@ def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarr
         return np.zeros(0, dtype=np.int64), []
     t, response = cols["t"], cols["response_ns"]
     answered = response >= 0
-    idle = np.flatnonzero(~answered)
+    unanswered = np.flatnonzero(~answered)
     inside = np.flatnonzero((t >= wall[0]) & (t <= wall[1]) & answered)
     slowest = []
     for i in inside[np.argsort(response[inside])[::-1][:SLOWEST]]:
-        before = idle[np.searchsorted(idle, i) - 1] if len(idle) and idle[0] < i else -1
+        before = (unanswered[np.searchsorted(unanswered, i) - 1]
+                  if len(unanswered) and unanswered[0] < i else -1)
         slowest.append((float(t[i] - wall[0]), float(response[i]) / 1000, int(i - before - 1)))
     return response[inside], slowest
 
