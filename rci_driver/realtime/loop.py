@@ -37,7 +37,8 @@ runs a cycle ahead: right after a send it is asked for the next cycle's output a
 proposes that output's command (JointShaper.propose); the state's arrival then only adds the
 id and the measured pose and sends, and the shaper keeps the proposal (accept). Anything else
 (lost states in between, a hand-over, a proposal the steady pass could not make) falls back to
-the cycle above, with the controller asked once more for the rest of the time.
+the cycle above, with the controller asked once more for the rest of the time. Its way to rest
+after MotionFinished (the shaper settling on its last output) is proposed ahead the same way.
 At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
 fewer than there are, shared by every loop on the machine), at its own priority (or, with
 LoopConfig.spin_low, at the lowest real-time one until its state arrives: SpinPriority),
@@ -314,7 +315,10 @@ class RealtimeLoop:
                 send(early)
                 shaper.accept()
                 command[:] = early  # the command record is the one sent
-                m.target, m.ahead, m.ready = m.ahead, NOTHING, None
+                target, m.ahead, m.ready = m.ahead, NOTHING, None
+                if type(target) is MotionFinished:  # its last output: on to rest from here
+                    target, m.finishing = target.output, True
+                m.target = target
                 stats.ahead += 1
             else:
                 shaped = shape(m)
@@ -326,6 +330,8 @@ class RealtimeLoop:
             if m.finishing:
                 if shaper.at_rest():
                     break
+                if m.ahead_ok and m.failed is None and not self.stop_requested:
+                    self._settle_ahead(m)
             elif m.ahead_ok and not self.stop_requested:
                 ahead(m)
         if m.failed is not None:
@@ -454,7 +460,7 @@ class RealtimeLoop:
         m.psi = None
         m.ready = None
         if m.finishing or self.stop_requested:
-            m.finishing = True
+            m.finishing, m.ahead = True, NOTHING
             if m.failed or self.stop_requested or m.kind is OutputKind.TORQUE:
                 return m.shaper.hold(steps)
             return m.shaper.shape(m.target, steps)
@@ -512,10 +518,23 @@ class RealtimeLoop:
             m.ahead = Raised(e)
             return
         m.ahead = out
-        if not isinstance(out, MotionFinished):
-            ready = m.ready = m.shaper.propose(out)
-            if ready is not None:
-                self._pack_q(self._ahead_mv, self._q_at, *ready)
+        self._propose(m, out.output if type(out) is MotionFinished else out)
+
+    def _settle_ahead(self, m: RunState) -> None:
+        """Right after a send of a finishing motion: the next cycle's way to rest (the shaper
+        settling on the last output) proposed now, as _run_ahead does for a running controller:
+        the dozens of cycles of a move's low-pass tail were otherwise shaped between a state's
+        arrival and its answer (session 17's demo: 40-70 µs a cycle against 20 ahead, the
+        slowest cycles of every move)."""
+        m.ahead = m.target
+        self._propose(m, m.target)
+
+    def _propose(self, m: RunState, out) -> None:
+        """`out` shaped as the shaper's proposal for the next cycle, packed into the command
+        run ahead (m.ready: None when the shaper is not in its steady pass)."""
+        ready = m.ready = m.shaper.propose(out)
+        if ready is not None:
+            self._pack_q(self._ahead_mv, self._q_at, *ready)
 
     def _timed(self, m: RunState, took: int) -> None:
         """One controller call took `took` ns: late beyond the budget, else the late run ends."""

@@ -26,7 +26,7 @@ from rci_driver import protocol as wire
 from rci_driver.client.link import UdpLink
 from rci_driver.errors import ControlError, LinkGap, MotionEnded, NotConnected
 from rci_driver.numeric import latency_percentiles
-from rci_driver.realtime.hold import answer_held
+from rci_driver.realtime.hold import HeldAnswer
 from rci_driver.realtime.loop import Controller, LoopConfig, RealtimeLoop
 from rci_driver.realtime.messages import (
     Event,
@@ -246,6 +246,7 @@ class _Child:
         bit 19 after about 20; the parent's StopMove goes through a pipe and TCP and can take
         longer than that on a busy machine."""
         state, cmd = self._state, loop.command_record.copy()
+        answer = HeldAnswer(state, cmd)
         deadline = time.monotonic() + limit
         while time.monotonic() < deadline and not self._quit and self._pending is None:
             if self.conn.poll():
@@ -254,7 +255,7 @@ class _Child:
             if not self.udp.recv_state(state, 0.01):
                 continue
             t0 = time.perf_counter_ns()
-            if not answer_held(self.udp, state, cmd):
+            if not answer(self.udp):
                 self._publish(state, None, -1)
                 return
             self._publish(state, cmd, time.perf_counter_ns() - t0)

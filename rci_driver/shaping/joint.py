@@ -11,7 +11,7 @@ from rci_driver.numeric import lowpass_gain, ramp_weights
 from rci_driver.shaping.config import ShapingConfig, ShapingError
 from rci_driver.shaping.differences import MAX_CYCLES, LimitUsage, stop_offset
 from rci_driver.shaping.fastpath import PassStream
-from rci_driver.shaping.machine import PASS, ShapingMachine
+from rci_driver.shaping.machine import PASS, REST, ShapingMachine
 from rci_driver.spec import RobotSpec
 
 FAST_PASS = True  # the steady pass on floats (PassStream); False: the numpy path only
@@ -83,8 +83,15 @@ class JointShaper(ShapingMachine):
         return super().acceleration
 
     def at_rest(self) -> bool:
-        self._flush()
-        return super().at_rest()
+        rows = self._fast.rows
+        if rows is None:
+            return super().at_rest()
+        # the steady pass's own rows (the last three commands are rows 1..3): no flush, so
+        # that a settling motion stays in the steady pass from one cycle to the next
+        for u0, u1, u2 in zip(rows[1], rows[2], rows[3]):
+            if abs(u2 - u1) > REST or abs(u1 - u0) > REST:
+                return False
+        return True
 
     def shape(self, q_target, cycles: int = 1) -> np.ndarray:
         """The command to send this cycle for q_target (a reused buffer, valid until next call).

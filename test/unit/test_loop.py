@@ -358,6 +358,35 @@ def test_a_controller_that_reads_no_state_runs_ahead_and_sends_the_same(script):
     assert loops[False].stats.ahead >= len(now.sent) - 8 and loops[True].stats.ahead == 0
 
 
+def test_a_move_that_reads_no_state_settles_to_rest_ahead_too():
+    """The way to rest after MotionFinished (the low-pass tail of a rest-to-rest move, dozens
+    of cycles) is proposed a cycle ahead like the move itself, and sends what the cycle after
+    the state would have: session 17's demo shaped it after each state's arrival, 40-70 µs a
+    cycle against 20 ahead."""
+    amp = np.linspace(0.05, 0.15, SPEC.n)
+    links, loops, calls = {}, {}, {}
+    for reads in (True, False):
+        clock, n = [0.0], []
+
+        def update(state, dt, clock=clock, n=n):  # 0.3 s rest to rest (minimum jerk)
+            n.append(1)
+            clock[0] += dt
+            s = min(clock[0] / 0.3, 1.0)
+            q = Q0 + amp * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+            return MotionFinished(q) if s >= 1.0 else q
+
+        links[reads], calls[reads] = FakeLink(states=1000), n
+        loops[reads] = make(links[reads])
+        loops[reads].run(CallbackController(update, OutputKind.JOINT, reads_state=reads))
+    now, ahead = links[True], links[False]
+    assert ahead.answered == now.answered
+    assert np.abs(sent_q(ahead) - sent_q(now)).max() < 1e-12
+    assert np.abs(sent_q(ahead)[-1] - (Q0 + amp)).max() < 1e-9  # at the goal, at rest
+    tail = len(ahead.sent) - len(calls[False])
+    assert tail > 10  # the settling after MotionFinished was long enough to tell
+    assert loops[False].stats.ahead >= len(ahead.sent) - 2, loops[False].stats.summary()
+
+
 def test_a_controller_that_raises_ahead_stops_the_loop_in_the_cycle_it_was_for():
     link = FakeLink()
     loop = make(link)
