@@ -368,7 +368,9 @@ def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarr
     phase, read back from the node's bag (rosbags, not the driver's own statistics): the same
     per-cycle figures as the echo's and the client's, not a median of windows; and the SLOWEST
     slowest of them as (s into the phase, µs, commanded cycles since the last one without a
-    command: 0 is a move's first), to tell a move's start from a stall."""
+    command, how many cycles that run without a command had: a move's first is cycle 0 after
+    the hundreds between two moves, a cycle after a stall comes after a few), to tell a move's
+    start from a stall."""
     from rci_driver.recording import bagread
 
     bags = sorted(glob.glob(os.path.join(folder, "**", "*.mcap"), recursive=True))
@@ -381,9 +383,11 @@ def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarr
     inside = np.flatnonzero((t >= wall[0]) & (t <= wall[1]) & answered)
     slowest = []
     for i in inside[np.argsort(response[inside])[::-1][:SLOWEST]]:
-        before = (unanswered[np.searchsorted(unanswered, i) - 1]
-                  if len(unanswered) and unanswered[0] < i else -1)
-        slowest.append((float(t[i] - wall[0]), float(response[i]) / 1000, int(i - before - 1)))
+        j = int(np.searchsorted(unanswered, i)) - 1  # the last cycle without a command before
+        before, run = (int(unanswered[j]), 1) if j >= 0 else (-1, 0)
+        while j - run >= 0 and unanswered[j - run] == before - run:
+            run += 1
+        slowest.append((float(t[i] - wall[0]), float(response[i]) / 1000, int(i) - before - 1, run))
     return response[inside], slowest
 
 
@@ -434,7 +438,8 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
             print(f"node, recorded response {percentiles_us(recorded)}   ({len(recorded)} cycles "
                   f"from its bag)  p99.9 {node_p999 / echo:.1f}x the echo's")
             print("               slowest: " + ", ".join(
-                f"{us:.1f} µs at {at:.2f} s (move cycle {k})" for at, us, k in node["slowest"]))
+                f"{us:.1f} µs at {at:.2f} s (cycle {k} after {run} without a command)"
+                for at, us, k, run in node["slowest"]))
         last = f["last"]
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "

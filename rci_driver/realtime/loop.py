@@ -20,7 +20,7 @@ Semantics follow the vendor client where they are safe, and are stricter where t
   row (from the third late cycle: a slow plugin, before the robot counts its commands lost), is
   treated as a fault;
 * behind after a slow cycle (states queued): only the newest state is answered, the older ones
-  are handed to `on_unanswered` (so a recorder still sees every state);
+  are handed to `on_unanswered` after its send (so a recorder still sees every state, in order);
 * the robot ends the motion itself (robot mode no longer MOVE without an error bit: motors
   powered off from outside, a StopMove from elsewhere): MotionEnded;
 * a finished motion is brought to rest by the shaper before the loop returns (the robot requires
@@ -81,6 +81,9 @@ __all__ = ["KIND_OF_CONTROLLER", "CallbackController", "CartesianTarget", "Contr
            "CycleStats", "LoopConfig", "LoopPolicy", "MotionFinished", "OutputKind", "RealtimeLoop"]
 
 
+PASSED_OVER = 4  # states a late cycle's catch-up keeps for on_unanswered until after its send
+
+
 class RealtimeLoop:
     """Runs one motion: `run(controller)` returns when it finished, or raises."""
 
@@ -108,6 +111,12 @@ class RealtimeLoop:
         self.on_cycle = on_cycle
         self.on_unanswered = on_unanswered
         self._spare = wire.new_state()
+        self._spare_mv = memoryview(self._spare.reshape(1).view(np.uint8))
+        self._spare_probe = wire.StateProbe(self._spare)
+        # the states a catch-up passed over, kept for on_unanswered until after its send
+        self._passed = [wire.new_state() for _ in range(PASSED_OVER)]
+        self._passed_mv = [memoryview(r.reshape(1).view(np.uint8)) for r in self._passed]
+        self._n_passed = 0
         self.controller: Controller | None = None
         self._next: Controller | None = None
         self.spinning = False  # the last run busy-polled before states (see LoopConfig.spin)
@@ -236,6 +245,23 @@ class RealtimeLoop:
 
     def _unanswered(self, rec: np.ndarray) -> None:
         if self.on_unanswered is not None:
+            if self._n_passed:
+                self._hand_passed()  # the host sees the states in the order they came
+            self.on_unanswered(rec)
+
+    def _pass_over(self, rec_bytes: memoryview) -> None:
+        """A state a catch-up passes over: its bytes kept for on_unanswered after the send
+        (_hand_passed), so that the late cycle's answer waits only on the receives."""
+        if self.on_unanswered is None:
+            return
+        if self._n_passed == PASSED_OVER:
+            self._hand_passed()
+        self._passed_mv[self._n_passed][:] = rec_bytes
+        self._n_passed += 1
+
+    def _hand_passed(self) -> None:
+        n, self._n_passed = self._n_passed, 0
+        for rec in self._passed[:n]:
             self.on_unanswered(rec)
 
     def _drain(self) -> int | None:
@@ -247,15 +273,19 @@ class RealtimeLoop:
         return newest
 
     def _catch_up(self) -> None:
-        """States queued behind the one just received (a late cycle): keep the newest."""
-        spare, state = self._spare, self._state
+        """States queued behind the one just received (a late cycle): keep the newest. On the
+        records' bytes, the others handed to on_unanswered after the send: before, this was
+        numpy record copies and the host's publishing of each state passed over, between the
+        late cycle's state and its answer."""
+        spare, probe, spare_probe = self._spare, self._probe, self._spare_probe
+        state_mv, spare_mv = self._state_mv, self._spare_mv
         while self.udp.recv_state(spare, 0.0):
             self.stats.skipped += 1
-            if spare["message_id"] > state["message_id"]:
-                self._unanswered(state)
-                state[...] = spare
+            if spare_probe.message_id() > probe.message_id():
+                self._pass_over(state_mv)
+                state_mv[:] = spare_mv
             else:
-                self._unanswered(spare)
+                self._pass_over(spare_mv)
 
     def wait_first_state(self) -> wire.RobotState:
         """Discard queued states and wait for a fresh one (avoids the vendor's stale burst)."""
@@ -281,6 +311,8 @@ class RealtimeLoop:
         try:
             return self._run(controller)
         finally:
+            if self._n_passed:
+                self._hand_passed()
             if self._spin_priority is not None:
                 self._spin_priority.restore()
                 self._spin_priority = None
@@ -570,6 +602,8 @@ class RealtimeLoop:
         if m.joint_fast:
             self._warm_q = shaped
         self._log()
+        if self._n_passed:
+            self._hand_passed()
         if self.on_cycle is not None:
             self.on_cycle(True)
 

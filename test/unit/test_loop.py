@@ -5,6 +5,8 @@ command sent; running out of script ends the run with ScriptEnded."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -36,9 +38,9 @@ class ScriptEnded(Exception):
 class FakeLink:
     """The two methods the loop calls on its UDP link. `timeouts`: the receives (counted from
     1) that find no state; `edit(state, k)`: changes the k-th state handed out. Nothing is
-    ever queued: a receive that must not wait (timeout 0) finds nothing."""
+    queued but the `bursts`: a receive that must not wait (timeout 0) finds nothing else."""
 
-    def __init__(self, states: int = 200, timeouts=(), edit=None) -> None:
+    def __init__(self, states: int = 200, timeouts=(), edit=None, bursts=None) -> None:
         self.state = wire.new_state()
         PACKING.pack(self.state["q"], Q0)
         self.state["toolTobase_pos_m"] = POSE0.ravel()
@@ -47,6 +49,8 @@ class FakeLink:
         self.limit = states
         self.timeouts = set(timeouts)
         self.edit = edit
+        self.bursts = bursts or {}  # k: n more states queued behind the k-th handed out
+        self.queued = 0
         self.receives = 0
         self.handed = 0  # states handed out
         self.sent: list[np.ndarray] = []
@@ -54,16 +58,20 @@ class FakeLink:
 
     def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False) -> bool:
         if timeout == 0.0:
-            return False
-        self.receives += 1
-        if self.receives in self.timeouts:
-            return False
+            if not self.queued:
+                return False
+            self.queued -= 1
+        else:
+            self.receives += 1
+            if self.receives in self.timeouts:
+                return False
         if self.handed >= self.limit:
             raise ScriptEnded(f"{self.handed} states handed out")
         self.handed += 1
         self.state["message_id"] += 1
         if self.edit is not None:
             self.edit(self.state, self.handed)
+        self.queued += self.bursts.get(self.handed, 0)
         memoryview(out.reshape(1).view(np.uint8))[:] = self._bytes  # numpy's record copy is slow
         return True
 
@@ -502,6 +510,31 @@ def test_replace_refuses_another_output_kind():
     tau = np.zeros(SPEC.n)
     loop.run(CallbackController(update, OutputKind.JOINT))
     assert seen and "torque" in seen[0]
+
+
+def test_a_late_cycle_answers_the_newest_state_then_hands_over_the_ones_it_passed_over():
+    """Behind after a slow cycle, the loop answers the newest of the queued states first; the
+    ones it passed over reach the host after that send, before the answer's own cycle, in the
+    order they came (a recording stays in order)."""
+    link = FakeLink(states=40, bursts={21: 2})  # behind the 21st state, two more already queued
+    events = []
+    loop = RealtimeLoop(link, SPEC, config(), on_cycle=lambda sent: events.append(
+        ("cycle", int(loop.state_record["message_id"]), len(link.sent))),
+        on_unanswered=lambda rec: events.append(
+            ("passed", int(rec["message_id"]), len(link.sent))))
+
+    def update(state, dt):
+        if int(state.message_id) == 20:
+            time.sleep(0.003)  # the slow cycle: the next state is received late
+        return Q0
+
+    with pytest.raises(ScriptEnded):
+        loop.run(CallbackController(update, OutputKind.JOINT))
+    assert 21 not in link.answered and 22 not in link.answered and 23 in link.answered
+    at = link.answered.index(23) + 1  # commands sent once 23 was answered
+    i = events.index(("passed", 21, at))
+    assert events[i:i + 3] == [("passed", 21, at), ("passed", 22, at), ("cycle", 23, at)]
+    assert loop.stats.skipped == 2
 
 
 def test_the_host_sees_each_cycle_and_every_unanswered_state():
