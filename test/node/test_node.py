@@ -83,8 +83,8 @@ def test_state_topics_content_and_rate(rig):
     topics = {
         "joint_states": rig.record(JointState, "/joint_states"),
         "robot_state": rig.record(M.RobotState, "/robot_state"),
-        "wrench": rig.record(WrenchStamped, "/wrench"),
-        "wrench_fc": rig.record(WrenchStamped, "/wrench_fc"),
+        "wrench": rig.record(WrenchStamped, "/wrench", qos=200),  # 2 s of 50 Hz: none dropped
+        "wrench_fc": rig.record(WrenchStamped, "/wrench_fc", qos=200),
         "tcp_pose": rig.record(PoseStamped, "/tcp_pose"),
     }
     diag = rig.record(DiagnosticArray, "/diagnostics")
@@ -106,7 +106,17 @@ def test_state_topics_content_and_rate(rig):
         # in wall time: never over the rate; at least a share of it (a fresh-clone CI with
         # 848 s of host steal received 38 % of 250 Hz): it kept publishing
         assert 0.2 * rate * 2 <= counts[name] <= 1.2 * rate * 2, (name, counts)
-    assert abs(counts["wrench_fc"] - counts["wrench"]) <= 2, counts
+    # wrench_fc goes out with each wrench (the same states): the same stamps wherever both were
+    # received. Not their counts at one instant: this process's executor hands each topic's
+    # backlog over in its own time at the window's ends (a fresh-clone CI under host steal
+    # counted 102 and 109)
+    assert 0.2 * 50 * 2 <= counts["wrench_fc"] <= 1.2 * 50 * 2, counts
+    both = [{(m.header.stamp.sec, m.header.stamp.nanosec) for m in topics[k].messages}
+            for k in ("wrench", "wrench_fc")]
+    lo, hi = max(min(b) for b in both), min(max(b) for b in both)
+    inside = [{s for s in b if lo <= s <= hi} for b in both]
+    assert inside[0] == inside[1] and len(inside[0]) >= 0.2 * 50 * 2 - 4, (len(inside[0]),
+                                                                          counts)
 
     js = topics["joint_states"].messages[-1]
     assert list(js.name) == [f"joint{i}" for i in range(1, 8)]
