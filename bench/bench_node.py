@@ -369,8 +369,8 @@ def recorded_responses(folder: str, wall: tuple[float, float]) -> tuple[np.ndarr
     per-cycle figures as the echo's and the client's, not a median of windows; and the SLOWEST
     slowest of them as (s into the phase, µs, commanded cycles since the last one without a
     command, how many cycles that run without a command had: a move's first is cycle 0 after
-    the hundreds between two moves, a cycle after a stall comes after a few), to tell a move's
-    start from a stall."""
+    the tens of cycles between two moves (26-145 in session 18), a cycle after a stall comes
+    after one or two), to tell a move's start from a stall."""
     from rci_driver.recording import bagread
 
     bags = sorted(glob.glob(os.path.join(folder, "**", "*.mcap"), recursive=True))
