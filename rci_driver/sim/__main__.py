@@ -91,8 +91,9 @@ def parser() -> argparse.ArgumentParser:
                    help="stream pause of RebootRobot (default %(default)s)")
     p.add_argument("--reboot-resets-id", action="store_true",
                    help="message_id restarts at 0 after RebootRobot (default: it continues)")
-    p.add_argument("--spin-us", type=float, default=0.0,
-                   help="busy-wait this many microseconds before each deadline (default 0)")
+    p.add_argument("--spin-us", type=float, default=d["spin_us"].default,
+                   help="busy-wait this many microseconds before each deadline "
+                        "(default %(default)s: sleep only)")
     p.add_argument("--allow-non-loopback", action="store_true",
                    help="allow a non-loopback --address / --client (never needed for tests)")
     p.add_argument("--parent-pid", type=int, default=None,
