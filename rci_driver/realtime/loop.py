@@ -30,7 +30,8 @@ checks on the record's bytes: errors, stale ids, the robot mode), shape (the con
 shaper), fill (the command packed into its bytes), send; only then account (statistics, the log
 of the last cycles and the host's hook: snapshot, recording). Joint outputs in the steady pass go
 through on Python floats and struct (no numpy call between arrival and send). While the next
-state is due the loop busy-polls (`LoopConfig.spin`) and warms that path (a dry run of the
+state is due (from `LoopConfig.spin` before its place on the grid the states arrive on: the
+earliest arrivals, kept in `_account`) the loop busy-polls and warms that path (a dry run of the
 shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches.
 A controller that does not read the state (Controller.reads_state = False: a trajectory in time)
 runs a cycle ahead: right after a send it is asked for the next cycle's output and the shaper
@@ -401,9 +402,12 @@ class RealtimeLoop:
         perf = time.perf_counter_ns
         spin_after = None
         if m.spin_lead is not None:
-            spin_after = (m.t_state + m.spin_lead - perf()) * 1e-9
+            spin_after = (m.t_due + m.spin_lead - perf()) * 1e-9
             if spin_after < 0:  # the state is late: wait asleep
                 spin_after = None
+        # Timed by the arrival grid (_account), not by the last state's arrival: the spin
+        # after a late state then started late by as much, and the next state, on time, woke a
+        # halted CPU; and each spin lasted `spin` plus the states' usual lateness.
         # self._receive(), one call less: this runs every cycle
         if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after,
                                    self._warm, self._polite):
@@ -599,6 +603,13 @@ class RealtimeLoop:
     def _account(self, m: RunState, shaped) -> None:
         """After the send: the response time, the warm-up's values, the log, the host's hook."""
         self.stats.add(time.perf_counter_ns() - m.t_state)
+        # the arrival grid the spin is timed by (RealtimeLoop._receive_next): a state that came
+        # before its place on it moves it there, a later one by 1/64 of its lateness (so a
+        # controller whose clock runs slow is followed, and one late state hardly counts)
+        due = m.t_due + (m.mid - m.due_id) * m.cycle_ns
+        late = m.t_state - due
+        m.t_due = m.t_state if late < 0 or m.due_id < 0 else due + (late >> 6)
+        m.due_id = m.mid
         if m.joint_fast:
             self._warm_q = shaped
         self._log()

@@ -16,7 +16,7 @@ class RunState:
 
     __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
                  "lost_ns", "lost_waits", "waits", "late_budget_ns", "behind_ns", "t_state",
-                 "last_id", "mid", "steps",
+                 "cycle_ns", "t_due", "due_id", "last_id", "mid", "steps",
                  "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed",
                  "ahead_ok", "ahead", "ready", "max_steps", "coast_ns")
 
@@ -40,6 +40,11 @@ class RunState:
         self.max_steps = cfg.coast_cycles + 1  # more ids from one answer to the next: a gap
         self.coast_ns = cfg.coast_cycles * cycle * 1e9  # a later answer: a gap as well
         self.t_state = time.perf_counter_ns()
+        self.cycle_ns = int(cycle * 1e9)
+        # the states' arrival grid: when the state due_id arrived or would have on time (kept
+        # by RealtimeLoop._account); the spin starts `spin` before the next state's place
+        self.t_due = self.t_state
+        self.due_id = -1  # none yet: the first state sets the grid
         self.last_id = last_id
         self.mid = self.last_id
         self.steps = 0

@@ -537,6 +537,49 @@ def test_a_late_cycle_answers_the_newest_state_then_hands_over_the_ones_it_passe
     assert loop.stats.skipped == 2
 
 
+class TimedLink(FakeLink):
+    """States that arrive on a 1 ms grid (the k-th handed out at k ms), `late` s late for the
+    ones in `late_at`; records when each receive was told to start spinning."""
+
+    def __init__(self, states: int, late_at: dict[int, float]) -> None:
+        super().__init__(states=states)
+        self.late_at = late_at
+        self.t0: float | None = None
+        self.spin_from: dict[int, float] = {}  # handed index -> perf_counter the spin began
+
+    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False) -> bool:
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.t0 = now
+        k = self.handed + 1
+        if timeout != 0.0 and spin_after is not None:
+            self.spin_from[k] = now + spin_after
+        if timeout != 0.0:
+            arrival = self.t0 + k * 1e-3 + self.late_at.get(k, 0.0)
+            while time.perf_counter() < arrival:  # the datagram is on its way
+                pass
+        return super().recv_state(out, timeout, spin_after, on_spin, polite)
+
+
+def test_the_spin_is_timed_by_the_arrival_grid_not_by_a_late_state():
+    """The spin before a state starts `spin` before the state's place on the grid the states
+    arrive on, also after a late one: timed from the last arrival, the spin after a state 0.4 ms
+    late would start 0.4 ms late, and a shorter spin would start after the next state (on time)
+    had woken a halted CPU."""
+    link = TimedLink(states=30, late_at={15: 0.0004})
+    spin = 0.0003
+    loop = RealtimeLoop(link, SPEC, LoopConfig(late_budget=10.0, lost_timeout=60.0, spin=spin))
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    assert loop.spinning
+    grid = {k: link.t0 + k * 1e-3 - spin for k in (16, 17, 25)}
+    assert 16 in link.spin_from and 25 in link.spin_from, "a receive was not told to spin"
+    # the state before arrived late: the spin still starts near its place on the grid (a host
+    # delay that made states read late moves it by 1/64 of the delay), not 0.4 ms after it
+    assert link.spin_from[16] - grid[16] < 0.0002, link.spin_from[16] - grid[16]
+    assert abs(link.spin_from[25] - grid[25]) < 0.0002, link.spin_from[25] - grid[25]
+
+
 def test_the_host_sees_each_cycle_and_every_unanswered_state():
     link = FakeLink(states=10, timeouts={5})
     cycles, unanswered = [], []
