@@ -27,9 +27,15 @@ def stamp(t: float) -> Time:
 
 
 def quaternion(T) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of the rotation block of a 4x4 (or 16 row-major values); Shepperd's method
-    in plain floats (pinocchio's binding costs ~10x more per call at 1 kHz)."""
-    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), _ = np.reshape(T, (4, 4)).tolist()
+    """(x, y, z, w) of the rotation block of a 4x4 (or 16 row-major values)."""
+    return quaternion_of_rows(np.ravel(T).tolist())
+
+
+def quaternion_of_rows(m) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation block of a 4x4 given as 16 row-major floats (a tuple that
+    struct unpacked from a state's bytes); Shepperd's method in plain floats (pinocchio's
+    binding costs ~10x more per call at 1 kHz)."""
+    r00, r01, r02, _, r10, r11, r12, _, r20, r21, r22 = m[:11]
     tr = r00 + r11 + r22
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
