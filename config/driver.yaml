@@ -108,9 +108,10 @@ rci_driver:
     realtime:
       priority: 80                   # SCHED_FIFO priority of the 1 kHz loop, 1..99 (0 = normal)
       cpu: -1                        # pin the loop to this CPU (-1: not pinned)
-      spin_us: 150.0                 # busy-poll this long before each state is due instead of
-                                     # sleeping (a halted CPU wakes late and cold; costs about
-                                     # this share of a core while moving; 0: always sleep)
+      spin_us: 150.0                 # busy-poll this long before each state is due (its place
+                                     # on the grid the states arrive on) instead of sleeping (a
+                                     # halted CPU wakes late and cold; costs about this share of
+                                     # a core while moving; 0: always sleep)
       cutoff_hz: 100.0               # command low-pass before sending (1000 = off), Hz
       on_controller_error: "stop"    # stop: a faulty controller brings the arm to rest;
                                      # hold: hold that cycle and keep calling it

@@ -35,10 +35,10 @@ class LoopConfig:
     max_gap_step: float = 0.005
     # s before the next state's place on the arrival grid (RealtimeLoop._receive_next) from
     # which the wait busy-polls instead of sleeping (a halted virtual CPU wakes late; 0 = always
-    # sleep). Costs about this share of one core, plus the states' usual lateness. 300 µs
-    # before the grid (session 19): the loop's process took 37-40 % of a core while moving
-    # against 22 % at 150, with no worse a tail in two of three pairs of 30 s runs. At
-    # real-time priority only with a spin slot (scheduling.SpinClaim), else the loop sleeps.
+    # sleep). Costs about this share of one core, plus the states' usual lateness: with 300 µs
+    # (the default until session 19) the loop's process took 37-40 % of a core while moving,
+    # with 150 22 %, the tail no worse in two of three pairs of 30 s runs (bench_loop's wave).
+    # At real-time priority only with a spin slot (scheduling.SpinClaim), else the loop sleeps.
     spin: float = 0.00015
     # Busy-wait at the lowest real-time priority (scheduling.SpinPriority) instead of the loop's
     # own. Off by default: the kernel wakes a real-time task on its last CPU when what runs

@@ -401,13 +401,13 @@ class RealtimeLoop:
         docstring). Behind after a slow cycle: keep only the newest of the queued states."""
         perf = time.perf_counter_ns
         spin_after = None
+        # The spin is timed by the arrival grid (_account), not by the last state's arrival:
+        # then the spin after a late state started late by as much, and the next state, on
+        # time, woke a halted CPU; and each spin lasted `spin` plus the states' usual lateness.
         if m.spin_lead is not None:
             spin_after = (m.t_due + m.spin_lead - perf()) * 1e-9
             if spin_after < 0:  # the state is late: wait asleep
                 spin_after = None
-        # Timed by the arrival grid (_account), not by the last state's arrival: the spin
-        # after a late state then started late by as much, and the next state, on time, woke a
-        # halted CPU; and each spin lasted `spin` plus the states' usual lateness.
         # self._receive(), one call less: this runs every cycle
         if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after,
                                    self._warm, self._polite):
