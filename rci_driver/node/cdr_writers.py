@@ -74,7 +74,6 @@ class JointStateWriter:
     """sensor_msgs/JointState: stamp, position (q), velocity (dq_m), effort (tau_m)."""
 
     def __init__(self, packing: wire.JointPacking, names, frame_id: str) -> None:
-        self.packing = packing
         msg = JointState()
         msg.header.frame_id = frame_id
         msg.name = list(names)
@@ -97,7 +96,6 @@ class RobotStateWriter:
     def __init__(self, packing: wire.JointPacking, model: str, frame_id: str) -> None:
         from rci_msgs.msg import RobotState as Msg
 
-        self.packing = packing
         msg = Msg()
         msg.header.frame_id = frame_id
         RobotStateFiller(packing, model).fill(msg, wire.new_state(), False, 0, False)
