@@ -453,11 +453,32 @@ def test_bit0_and_bit3_measured_position_and_velocity(client, sim):
     _violation(client, sim, "torque", ramp(2.0), B.ACTUAL_JOINT_VELOCITY, (4, 0), cycles=3000)
 
 
-def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str]]:
+def _unplanned_misses(sim, planned: range, near: range) -> list[int]:
+    """The simulator's missed cycles near the planned gap (`near`, as message_ids) that are not
+    the gap itself: the host stalled the client or the simulator there. Its miss log counts
+    cycles, a few past the ids they missed: the planned gap is the run of misses that overlaps
+    its ids, shifted by that offset."""
+    st = sim.control.status()
+    misses = [m + st["message_id"] - st["cycle"] for m in st["recent_misses"]]
+    if st["counters"]["missed_cycles"] > len(misses) and misses[0] > near.start:
+        return [near.start]  # the log no longer reaches back to the window: not clean
+    runs: list[list[int]] = []
+    for m in misses:
+        if runs and m == runs[-1][-1] + 1:
+            runs[-1].append(m)
+        else:
+            runs.append([m])
+    gap = next((r for r in runs if r[0] <= planned.stop + 3 and r[-1] >= planned.start), [])
+    shift = gap[0] - planned.start if len(gap) == len(planned) else 0
+    return [m - shift for m in misses if m - shift in near and (m not in gap or shift == 0)]
+
+
+def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str], list[int]]:
     """Joint 1 at a steady 1.8 rad/s (limit 2.175), smooth in and out; `gap` states in the
     middle go unanswered, and the next answer is the trajectory's sample for its id (a client
     that was late answers where its trajectory is by then). Returns (steady measured velocity,
-    largest measured velocity, the error bits the run ended with)."""
+    largest measured velocity from shortly before the gap to well after it, the error bits the
+    run ended with, the ids missed near the gap beside it)."""
     v, ramp, run = 1.8, 0.3, 0.5  # rad/s, s to reach v (a = 9.4 of 15 rad/s^2), s at v
 
     def x(t):  # position of a cosine-accelerated ramp to v, then v, then the mirror back to 0
@@ -495,13 +516,18 @@ def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str]]:
             assert client.status(C.STOP_MOVE) == 0
     finally:
         client.close()
-    longest = sim.control.status()["counters"]["longest_miss_run"]
-    if longest > gap:  # the premise: every state answered in time but the gap's
-        pytest.skip(f"not judged: the host stalled the client, {longest} cycles in a row "
-                    f"without a command beside the test's gap of {gap}")
+    # the premise, near the gap: every state answered in its own cycle but the gap's. A miss
+    # elsewhere is a second, unplanned gap (a late answer's catch-up in a ramp is a step of its
+    # own), no test of the planned one, so the peak is taken near the gap; a miss near it
+    # would lengthen or repeat it (the caller's premise)
+    assert skip_from is not None, wire.error_names(states[-1]["errors"])  # stopped before
+    planned, near = range(skip_from, skip_from + gap), range(skip_from - 20, skip_from + gap + 60)
+    unplanned = _unplanned_misses(sim, planned, near)
+    ids = np.array([int(st["message_id"]) for st in states])
     dq = np.array([client.packing.unpack(st["dq_m"])[0] for st in states])
-    return (float(np.median(dq[np.abs(dq) > 0.9 * v])), float(np.abs(dq).max()),
-            wire.error_names(states[-1]["errors"]))
+    window = (ids >= near.start) & (ids < near.stop)
+    return (float(np.median(dq[np.abs(dq) > 0.9 * v])), float(np.abs(dq[window]).max()),
+            wire.error_names(states[-1]["errors"]), unplanned)
 
 
 @pytest.mark.host_timing
@@ -515,10 +541,13 @@ def test_a_late_client_catching_up_does_not_overshoot():
         with SimProcess(loss_threshold=500, extra_args=["--motors-on", "--coast-cycles",
                                                         str(coast)]) as sim:
             results[coast] = _ramp_with_a_gap(sim, gap=8)
-    steady, top, bits = results[20]
+    steady, top, bits, unplanned = results[20]
+    if unplanned:  # the coasting target is judged only when it is the planned gap's alone
+        pytest.skip(f"not judged: the host stalled the client or the simulator near the test's "
+                    f"gap, ids {unplanned} missed beside it: {results}")
     assert not bits, results
     assert top < steady * 1.01, results  # through the gap at the commanded velocity
-    steady0, top0, bits0 = results[0]
+    steady0, top0, bits0, _ = results[0]  # more misses would only add to its step
     assert bits0 or top0 > steady0 * 1.05, results  # holding instead: a step, an overshoot
 
 

@@ -592,3 +592,19 @@ def test_the_host_sees_each_cycle_and_every_unanswered_state():
     assert int(loop.state_record["message_id"]) == link.handed
     assert int(loop.command_record["message_id"]) == link.answered[-1]
     assert loop.stats.last_ns() == loop.stats.response_ns[loop.stats.count - 1]
+
+
+def test_the_node_file_gives_the_loop_the_python_api_defaults():
+    """config/driver.yaml's realtime section and the Python API's LoopConfig / ShapingConfig /
+    priority are two homes of the same defaults (the node reads the file, Robot.control the
+    dataclasses): a change to one must be made to the other."""
+    from rci_driver.controllers.run import DEFAULT_PRIORITY
+    from rci_driver.node import params
+    from rci_driver.realtime.config import LoopConfig
+    from rci_driver.shaping import ShapingConfig
+
+    d = params.load_defaults()
+    assert d["realtime.spin_us"] == pytest.approx(LoopConfig().spin * 1e6), d["realtime.spin_us"]
+    assert d["realtime.cutoff_hz"] == ShapingConfig().cutoff_hz
+    assert d["realtime.priority"] == DEFAULT_PRIORITY
+    assert d["realtime.on_controller_error"] == LoopConfig().on_controller_error.value
