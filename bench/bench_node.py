@@ -94,6 +94,7 @@ def sim_counters(sim: SimProcess) -> dict:
     c = s["counters"]
     executed, missed = c["commands_executed"], c["missed_cycles"]
     return {"success": executed / max(1, executed + missed), "missed": missed,
+            "late": c["missed_while_late"], "silent": c["missed_silent"],
             "longest": c["longest_miss_run"], "executed": executed,
             "reflexes": c["reflexes"], "errors": s["errors"]}
 
@@ -214,6 +215,7 @@ def run_client(model: str, seconds: float, priority: int, spin_us: float | None 
             robot.set_motor_power(True)
             # the baseline of the same run: a bare echo on the same simulator
             echo = run_baseline(robot, min(seconds, ECHO_SECONDS), priority)
+            echo_sim = sim_counters(sim)  # its misses: what the host alone costs in this run
             qa, qb = goals(robot.read_state().q.copy())
             sim.control.reset_counters()
             responses, moves = [], 0
@@ -225,7 +227,7 @@ def run_client(model: str, seconds: float, priority: int, spin_us: float | None 
                 responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
                 moves += 1
             return {"responses": np.concatenate(responses), "moves": moves,
-                    "sim": sim_counters(sim), "echo": echo}
+                    "sim": sim_counters(sim), "echo": echo, "echo_sim": echo_sim}
         finally:
             robot.close()
 
@@ -444,10 +446,12 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
               f"{last.realtime_scheduling}")
-    for name, d in (("client alone", client["sim"]), ("node", node["sim"])):
-        print(f"sim, {name:<13} success {d['success']:.5f}  missed cycles {d['missed']}  "
-              f"longest miss run {d['longest']}  executed {d['executed']}  reflexes "
-              f"{d['reflexes']} {d['errors'] or ''}")
+    for name, d in (("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
+                    ("node", node["sim"])):
+        print(f"sim, {name:<13} success {d['success']:.5f}  missed cycles {d['missed']} "
+              f"({d['late']} while the simulator woke late, {d['silent']} with no command "
+              f"arrived in time)  longest miss run {d['longest']}  executed {d['executed']}  "
+              f"reflexes {d['reflexes']} {d['errors'] or ''}")
     if node["failures"]:
         print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
     print("\n=== topics (bench/topic_probe.py subscribing raw in its own process) ===")
