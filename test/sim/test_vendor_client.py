@@ -199,10 +199,14 @@ def test_vendor_trajectories_run_to_the_end_with_state_hiccups(model_sim, name):
     # >= 0.99, or the cycles missed beyond those the host caused within 1 % of the rate's
     # 1000-cycle window. The host's: the cycles the simulator itself woke late in, and those no
     # command arrived for (the client sends at least every 1.5 ms when it runs: a cycle it sent
-    # nothing for is one the host kept it from running). What is left are cycles whose commands
-    # arrived and did not run: a resend taken for a copy or a stale answer, the rule under test.
+    # nothing for is one the host kept it from running), and after such a stall the cycles in
+    # which only its answers to the states queued meanwhile arrived (stale, they do not run; one
+    # such cycle per state it missed at most: two 30 ms stalls of this process gave 60 silent
+    # cycles and 10-11 of these). What is left are cycles whose commands arrived and did not
+    # run: a resend taken for a copy or a stale answer, the rule under test.
     host = counters["missed_while_late"] + counters["missed_silent"]
-    assert st["success_rate"] >= 0.99 or counters["missed"] - host <= 10, \
+    catch_up = min(counters["missed_unusable"], counters["client_stalled"])
+    assert st["success_rate"] >= 0.99 or counters["missed"] - host - catch_up <= 10, \
         (st["success_rate"], counters)
     assert counters["missed"] == sum(counters[k] for k in MISS_CAUSES), counters
     assert counters["hiccups"] >= 2 and counters["client_resends"] >= 1, counters
