@@ -103,6 +103,8 @@ rci_driver:
                                      # command, response time), every published topic, service
                                      # call and log line, parameters, robot model
       folder: "recordings"           # relative to the working directory
+      compression: "zstd"            # the bag's chunks: zstd (smallest), lz4 (a quarter of
+                                     # zstd's CPU, bags ~1.25x larger) or none
 
     # ---- real-time loop (runs in a child process of its own) -------------------------------
     realtime:

@@ -336,7 +336,8 @@ class Driver:
         folder = self.cfg["recording.folder"]
         try:
             rec = Recorder(folder, session_name="rci_driver", model=self.spec.model,
-                           frame_id=self.cfg["base_frame"])
+                           frame_id=self.cfg["base_frame"],
+                           compression=self.cfg["recording.compression"])
         except OSError as e:  # a bad parameter like any other: exit status 2, naming it
             raise ConfigError(f"parameter recording.folder = {folder!r} cannot be written: "
                               f"{e.strerror or e}; allowed: a folder this user can create and "

@@ -91,6 +91,8 @@ SCHEMA: dict[str, P] = {
     "at_connect.filters.torque_sensor_hz": _hz("torque sensor filter"),
     "recording.enabled": P(bool, None, description="record an MCAP bag"),
     "recording.folder": P(str, None, description="recording folder"),
+    "recording.compression": P(str, None, description="bag chunk compression",
+                               choices=("zstd", "lz4", "none")),
     "realtime.priority": P(int, None, 0, 99, "SCHED_FIFO priority of the loop (0 = normal)"),
     "realtime.cpu": P(int, None, -1, 1023, "CPU the loop is pinned to (-1 = none)"),
     "realtime.spin_us": P(float, None, 0.0, 900.0, "busy-wait before each state is due",

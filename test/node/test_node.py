@@ -420,6 +420,8 @@ def test_reboot_and_reconnect(rig):
     ("joint_states_rate", 5000.0, "joint_states_rate = 5000.0 is out of range"),
     ("at_connect.collision.thresholds", [1.0, 2.0], "at_connect.collision.thresholds has 2"),
     ("controllers.joint_position.speed_factor", 3.0, "controllers.joint_position.speed_factor"),
+    ("recording.compression", "gzip", "recording.compression = 'gzip' is not one of the choices; "
+                                      "allowed: zstd, lz4, none"),
 ])
 def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
     args = [sys.executable, "-m", "rci_driver.node", "--ros-args", "-p",

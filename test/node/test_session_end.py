@@ -145,3 +145,26 @@ def test_sigterm_during_a_motion_keeps_the_end_of_the_session(tmp_path):
     check(ids, id_exit, output)
     assert "Failed to publish log message" not in output, output
     assert "Traceback" not in output, output
+
+
+def test_the_bag_is_compressed_as_recording_compression_says(tmp_path):
+    """lz4 (a quarter of zstd's CPU): every chunk of the bag is lz4, and an independent reader
+    (rosbags) reads every cycle of the session from it."""
+    from mcap.reader import make_reader
+
+    rig = start_rig("xMatePro7", params={**PARAMS, "recording.compression": "lz4"},
+                    plugins=False, recording=tmp_path)
+    try:
+        sent = rig.sim.control.status()["counters"]["states_sent"]  # the node is connected
+        poll_until(lambda: rig.sim.control.status()["counters"]["states_sent"] > sent + 1500,
+                   10.0, "1.5 s of states")
+    finally:
+        rc = rig.stop()
+    assert rc == 0, rig.output()
+    ids = recorded_cycles(tmp_path)
+    assert len(ids) > 1000, len(ids)
+    assert np.all(np.diff(ids) == 1), "cycles missing, out of order or twice"
+    (mcap_file,) = next(tmp_path.iterdir()).glob("*.mcap")
+    with open(mcap_file, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert chunks and {c.compression for c in chunks} == {"lz4"}, chunks
