@@ -17,6 +17,7 @@ import yaml
 from rci_driver.client import validate
 from rci_driver.controllers.base import ParameterSpec as P
 from rci_driver.errors import ArgumentError
+from rci_driver.recording.writer import COMPRESSIONS
 from rci_driver.spec import MODELS, load_spec
 
 NODE_NAME = "rci_driver"
@@ -92,7 +93,7 @@ SCHEMA: dict[str, P] = {
     "recording.enabled": P(bool, None, description="record an MCAP bag"),
     "recording.folder": P(str, None, description="recording folder"),
     "recording.compression": P(str, None, description="bag chunk compression",
-                               choices=("zstd", "lz4", "none")),
+                               choices=tuple(name for name in COMPRESSIONS if name)),
     "realtime.priority": P(int, None, 0, 99, "SCHED_FIFO priority of the loop (0 = normal)"),
     "realtime.cpu": P(int, None, -1, 1023, "CPU the loop is pinned to (-1 = none)"),
     "realtime.spin_us": P(float, None, 0.0, 900.0, "busy-wait before each state is due",

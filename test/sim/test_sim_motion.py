@@ -469,8 +469,9 @@ def _unplanned_misses(sim, planned: range, near: range) -> list[int]:
         else:
             runs.append([m])
     gap = next((r for r in runs if r[0] <= planned.stop + 3 and r[-1] >= planned.start), [])
-    shift = gap[0] - planned.start if len(gap) == len(planned) else 0
-    return [m - shift for m in misses if m - shift in near and (m not in gap or shift == 0)]
+    found = len(gap) == len(planned)  # else the gap ran longer: its misses count as unplanned
+    shift = gap[0] - planned.start if found else 0
+    return [m - shift for m in misses if m - shift in near and not (found and m in gap)]
 
 
 def _ramp_with_a_gap(sim, gap: int) -> tuple[float, float, list[str], list[int]]:
