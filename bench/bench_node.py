@@ -131,7 +131,8 @@ class TopicProbe:
         self.proc.stdin.write("clear\n")
 
     def collect(self) -> dict[str, dict[str, np.ndarray]]:
-        """name -> {"received": DDS reception - stamp, "taken": taken here - stamp} (s)."""
+        """name -> {"received": DDS reception - stamp, "taken": taken here - stamp, "sent": the
+        node's DDS write - stamp} (s)."""
         path = os.path.join(self.dir, "samples.npz")
         self.proc.stdin.write(f"dump {path}\n")
         self._expect("ok", 30.0)
@@ -140,7 +141,8 @@ class TopicProbe:
             for i, name in enumerate(self.names):
                 stamp = z[f"t{i}_stamp"]
                 out[name] = {"received": z[f"t{i}_received"] - stamp,
-                             "taken": z[f"t{i}_taken"] - stamp}
+                             "taken": z[f"t{i}_taken"] - stamp,
+                             "sent": z[f"t{i}_source"] - stamp}
         return out
 
     def close(self) -> None:
@@ -160,6 +162,7 @@ def topic_figures(got: dict, seconds: float) -> dict:
         out[name + "_rate"] = len(got[name]["received"]) / seconds
         out["latency_" + name] = got[name]["received"]
         out["taken_" + name] = got[name]["taken"]
+        out["sent_" + name] = got[name]["sent"]
     return out
 
 
@@ -469,13 +472,13 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
               + (f" (node over single seconds {spread[0] * 100:.0f}-{spread[1] * 100:.0f} %)"
                  if spread else ""))
     print("latency: header stamp (the loop's receipt of the state) -> DDS reception in the probe "
-          "process; [taken: -> the probe's take]")
+          "process; [sent: -> the node's DDS write; taken: -> the probe's take]")
     for phase, what in (("idle", "idle"), ("moving", "moving"),
                         ("overload", "overload: all 5 topics at 1 kHz")):
         d = node[phase]
         for name, topic in (("js", "joint_states"), ("rs", "robot_state")):
-            print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [taken: "
-                  f"p99 {_p(d['taken_' + name], 99)}]")
+            print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [sent: p99 "
+                  f"{_p(d['sent_' + name], 99)}, taken: p99 {_p(d['taken_' + name], 99)}]")
     print()
     for line in verdicts(echo, node_p999, node, hogged):
         print(line)

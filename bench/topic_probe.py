@@ -4,9 +4,10 @@ The rclpy executor spends 50-100 µs of Python per message on building its wait 
 (joint_states and robot_state at 1 kHz) a subscriber through it took 80 % of a core here, on the
 same two cores as the node it measured. This process waits on a wait set of its raw
 subscriptions only and takes every message ready, keeping per message: the time it took it
-(time.time()), the header stamp (read from the CDR bytes) and the DDS reception time (rmw's
-received_timestamp). `received - stamp` is the node's latency as delivered; `taken - stamp` adds
-this process's own wake-up.
+(time.time()), the header stamp (read from the CDR bytes), the DDS reception time (rmw's
+received_timestamp) and the time the node's DDS writer sent it (source_timestamp). `received -
+stamp` is the node's latency as delivered, `source - stamp` the part of it in the node (from the
+loop's receipt to the publish); `taken - stamp` adds this process's own wake-up.
 
 Run by bench_node (TopicProbe); commands on stdin, one per line: `clear` (forget what was
 received), `dump PATH` (write the samples to PATH as .npz, then print `ok`), EOF ends it.
@@ -32,12 +33,14 @@ class Samples:
         self.taken: list[float] = []
         self.stamp: list[float] = []
         self.received: list[int] = []
+        self.source: list[int] = []
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:
-        n = min(len(self.taken), len(self.stamp), len(self.received))
+        n = min(len(self.taken), len(self.stamp), len(self.received), len(self.source))
         return {prefix + "taken": np.array(self.taken[:n]),
                 prefix + "stamp": np.array(self.stamp[:n]),
-                prefix + "received": np.array(self.received[:n], dtype=np.int64) * 1e-9}
+                prefix + "received": np.array(self.received[:n], dtype=np.int64) * 1e-9,
+                prefix + "source": np.array(self.source[:n], dtype=np.int64) * 1e-9}
 
 
 def message_type(name: str):
@@ -93,6 +96,7 @@ def main() -> None:
                 sec, nsec = unpack(data, 4)
                 s.stamp.append(sec + nsec * 1e-9)
                 s.received.append(info["received_timestamp"])
+                s.source.append(info["source_timestamp"])
     node.destroy_node()
     rclpy.shutdown()
 

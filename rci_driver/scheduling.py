@@ -190,6 +190,20 @@ def _code_in_data_out(libc) -> None:
             madvise(start, end - start, _MADV_POPULATE_READ)
 
 
+def raise_thread(priority: int) -> str:
+    """SCHED_FIFO `priority` for the calling thread alone: no memory lock, no pinning (for a
+    thread of the node's process, e.g. the state publisher, below the loop's priority). Threads
+    it starts come back to normal scheduling (SCHED_RESET_ON_FORK). '' when granted, else why
+    not."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                              os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        return (f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or grant rtprio "
+                "in /etc/security/limits.conf")
+    return ""
+
+
 def make_normal() -> None:
     """Return the calling thread to normal scheduling (after a loop ends)."""
     try:

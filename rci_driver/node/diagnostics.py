@@ -42,6 +42,7 @@ class Inputs:
     published: dict = field(default_factory=dict)  # messages published per state topic
     skipped: dict = field(default_factory=dict)  # due states not published (publisher behind)
     drained: int = 0  # states the publisher has read from the real-time child's log
+    publisher_scheduling: str = ""  # what the OS gave the publisher's thread
     recording: dict | None = None  # SessionBag.status(); None: no recording status
 
 
@@ -108,6 +109,7 @@ def diagnostics(inp: Inputs) -> list[DiagnosticStatus]:
             "states received": int(st["udp_received"]),
             # states the publisher has read (what its published and skipped are counted over)
             "states read by the publisher": inp.drained,
+            "publisher scheduling": inp.publisher_scheduling,
             "tcp connected": inp.tcp_connected, "tcp requests": inp.tcp_requests,
             **{f"published {k}": v for k, v in inp.published.items()},
             # due states the publisher passed over for a newer one (it could not keep up)

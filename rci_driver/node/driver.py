@@ -157,6 +157,16 @@ class Driver:
                           c[f + "torque_hz"])
             r.set_torque_filter_cut_off_frequency(c[a + "filters.torque_sensor_hz"])
 
+    def _publisher_priority(self) -> int:
+        """realtime.publisher_priority, or 0 when the loop itself runs at normal priority (a
+        publisher above the loop would delay it; params checks it is below otherwise)."""
+        loop, pub = self.cfg["realtime.priority"], self.cfg["realtime.publisher_priority"]
+        if pub and not loop:
+            self.log.info("realtime.priority is 0: the state publisher runs at normal priority "
+                          "too")
+            return 0
+        return pub
+
     def _build(self, executor) -> None:
         node = self.node
         publisher = self.bag.publisher  # node.create_publisher, recorded when recording is on
@@ -173,7 +183,8 @@ class Driver:
                                         frames, self.rates, latched_qos(), self.publish_periodic,
                                         lambda: (self.motor_power, self.safety_stop,
                                                  self.robot.tcp.connected),
-                                        self._error_onset, create_publisher=publisher)
+                                        self._error_onset, create_publisher=publisher,
+                                        priority=self._publisher_priority())
         prefix = self.cfg["joint_prefix"]  # also the prefix of every link / TF frame
         self.description = DescriptionPublisher(node, self.spec, prefix, self.robot.model,
                                                 latched_qos(), publisher)
@@ -317,6 +328,7 @@ class Driver:
             tcp_requests=self.robot.tcp.last_command_id,
             hardware_id=f"{self.spec.model}@{self.cfg['robot_address']}",
             published=dict(p.published), skipped=dict(p.skipped), drained=p.drained,
+            publisher_scheduling=p.scheduling,
             recording=self.bag.status())
         now = self.node.get_clock().now().to_msg()
         self.pub_diag.publish(diagnostics.array(now, inp))

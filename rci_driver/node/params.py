@@ -96,6 +96,8 @@ SCHEMA: dict[str, P] = {
                                choices=tuple(name for name in COMPRESSIONS if name)),
     "realtime.priority": P(int, None, 0, 99, "SCHED_FIFO priority of the loop (0 = normal)"),
     "realtime.cpu": P(int, None, -1, 1023, "CPU the loop is pinned to (-1 = none)"),
+    "realtime.publisher_priority": P(int, None, 0, 98, "SCHED_FIFO priority of the state "
+                                     "publisher (0 = normal)"),
     "realtime.spin_us": P(float, None, 0.0, 900.0, "busy-wait before each state is due",
                           unit="us"),
     "realtime.cutoff_hz": P(float, None, 1.0, 1000.0, "command low-pass cut-off", unit="Hz"),
@@ -155,7 +157,8 @@ def check(values: dict[str, Any]) -> dict[str, Any]:
 
 def _check_together(out: dict[str, Any], spec) -> None:
     """What one value's range cannot say: a unit TCP quaternion, a physical payload inertia
-    (else the node would only fail at connect, with exit status 1 instead of 2)."""
+    (else the node would only fail at connect, with exit status 1 instead of 2), a publisher
+    below the loop."""
     a = "at_connect."
     try:
         validate.xyz_quat_pose(a + "tcp", out[a + "tcp.position"], out[a + "tcp.orientation"])
@@ -166,6 +169,11 @@ def _check_together(out: dict[str, Any], spec) -> None:
                       out[a + "load.inertia"])
     except ArgumentError as e:
         raise ConfigError(f"parameter {a}load.{e}") from None
+    loop, pub = out["realtime.priority"], out["realtime.publisher_priority"]
+    if 0 < loop <= pub:
+        raise ConfigError(f"parameter realtime.publisher_priority is {pub}; allowed: below "
+                          f"realtime.priority ({loop}), or 0 (normal): at the loop's priority or "
+                          "above, the publisher would delay the loop")
 
 
 def check_rate(name: str, value) -> float:

@@ -16,6 +16,11 @@ After publishing, every RECORD_EVERY, it has the recorder drain what it queued (
 until just before it wakes up again: the recorder's work, and the GIL it holds, then fall in
 this thread's sleep.
 Diagnostics, link statistics and controller state go out at diagnostics_rate from here too.
+It runs at SCHED_FIFO `priority` (realtime.publisher_priority, below the loop's) when the OS
+grants it: at normal priority a wake-up waited behind every busy process of the machine (the
+hog, the subscribers), and the topics were late by as much. There it sleeps at least
+FIFO_REST times as long as it worked, so that it never holds a core from the normal processes
+for long, whatever the load (what it has no time for it skips, and counts).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from rci_driver import protocol as wire
 from rci_driver.node import convert
 from rci_driver.node.cdr_writers import JointStateWriter, RobotStateWriter
 from rci_driver.node.status import LinkMonitor, StatusReader
+from rci_driver.scheduling import raise_thread
 from rci_msgs.msg import LinkStatistics
 from rci_msgs.msg import RobotState as RobotStateMsg
 
@@ -50,16 +56,22 @@ RECORD_EVERY = 0.01  # s: the recorder drains after a wake-up this often: ~0.5 m
 # loop records' encoding, came 500 times a second); after every wake-up while it is behind
 NUDGE_MARGIN = 0.0002  # s before this thread wakes up that the recorder's drain stops
 STALE_AFTER = 0.5  # s without a state before robot_state says connected: false
+FIFO_REST = 0.5  # at SCHED_FIFO: the sleep after a wake-up's work, at least this times the work
 
 
 class StatePublisher:
     def __init__(self, node, rtp, model: str, joint_names: list[str], frames: dict,
                  rates: dict[str, float], qos_latched, diagnostics_cb: Callable[[], None],
                  tcp_status: Callable[[], tuple[bool | None, int | None, bool]],
-                 on_error_onset: Callable[[], None], create_publisher=None) -> None:
+                 on_error_onset: Callable[[], None], create_publisher=None,
+                 priority: int = 0) -> None:
         """`create_publisher(type, topic, qos)`: node.create_publisher unless given (the
-        driver's SessionBag.publisher records what is published)."""
+        driver's SessionBag.publisher records what is published). `priority`: SCHED_FIFO of
+        this thread (0: normal)."""
         self.node = node
+        self.priority = priority
+        self.fifo = False  # granted (the thread sets it)
+        self.scheduling = "not started"  # what the OS gave this thread (diagnostics)
         self.rtp = rtp
         self.recorder = None  # recording.Recorder: gets every loop record this thread drains
         self.model = model
@@ -139,7 +151,18 @@ class StatePublisher:
                 out[topic] = self._period(rate)
         return out
 
+    def _raise(self) -> None:
+        if self.priority <= 0:
+            self.scheduling = "normal"
+            return
+        problem = raise_thread(self.priority)
+        self.fifo = not problem
+        self.scheduling = f"SCHED_FIFO {self.priority}" if self.fifo else f"normal ({problem})"
+        if problem:
+            self.node.get_logger().warn(f"state publisher: normal scheduling; {problem}")
+
     def _run(self) -> None:
+        self._raise()
         next_diag = time.monotonic()
         next_monitor = time.monotonic()
         next_stale = 0.0
@@ -187,7 +210,8 @@ class StatePublisher:
         """Until the next due state is expected (DUE_MARGIN after it), but MIN_WAKE after the
         wake-up at `woke` at least and MAX_WAKE at most: at 100 Hz a wake-up a state, at 1 kHz
         one every 2 ms."""
-        soonest = max(MIN_WAKE - (time.monotonic() - woke), 0.0002)
+        worked = time.monotonic() - woke
+        soonest = max(MIN_WAKE - worked, FIFO_REST * worked if self.fifo else 0.0, 0.0002)
         if not periods or self._newest is None:
             return max(soonest, MAX_WAKE)
         mid, t_recv = self._newest

@@ -7,6 +7,8 @@ One simulator + node pair is shared by the module (start-up is the slow part).
 from __future__ import annotations
 
 import math
+import os
+import resource
 import subprocess
 import sys
 import time
@@ -211,6 +213,8 @@ def test_diagnostics_link_statistics_controller_state(rig):
     assert "fifo" in rt and "kernel_realtime" in rt
     # the loop's RealtimeStatus as its summary() says it (the test node: realtime.priority 0)
     assert names["rci_driver: realtime"].message.startswith("normal scheduling, kernel ")
+    link_values = {kv.key: kv.value for kv in names["rci_driver: link"].values}
+    assert link_values["publisher scheduling"] == "normal"  # as the loop, at priority 0
     ls = link.wait(timeout=5.0)
     assert ls.realtime_scheduling is False  # the test node runs with realtime.priority 0
     assert 0.0 <= ls.success_rate <= 1.0
@@ -422,6 +426,8 @@ def test_reboot_and_reconnect(rig):
     ("controllers.joint_position.speed_factor", 3.0, "controllers.joint_position.speed_factor"),
     ("recording.compression", "gzip", "recording.compression = 'gzip' is not one of the choices; "
                                       "allowed: zstd, lz4, none"),
+    ("realtime.publisher_priority", 80, "realtime.publisher_priority is 80; allowed: below "
+                                        "realtime.priority (80), or 0 (normal)"),
 ])
 def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
     args = [sys.executable, "-m", "rci_driver.node", "--ros-args", "-p",
@@ -429,6 +435,49 @@ def test_bad_parameter_stops_the_node_naming_it(rig, name, value, words):
     out = subprocess.run(args, env=rig.env, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stdout + out.stderr
     assert words in out.stdout + out.stderr
+
+
+def _fifo_threads(pid: int) -> list[int]:
+    """The real-time priority of each SCHED_FIFO thread of process `pid` (/proc stat fields 40
+    and 41: rt_priority, policy)."""
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the thread ended meanwhile
+        if int(fields[38]) == os.SCHED_FIFO:
+            out.append(int(fields[37]))
+    return out
+
+
+def test_the_state_publisher_runs_at_its_real_time_priority():
+    """One thread of the node's process, the state publisher, at realtime.publisher_priority
+    when the OS grants it (else the diagnostics say why not); the loop is in its own process."""
+    rig = start_rig("xMatePro7", plugins=False, params={
+        "realtime.priority": 70, "realtime.publisher_priority": 3, "diagnostics_rate": 5.0})
+    try:
+        diag = rig.record(DiagnosticArray, "/diagnostics")
+        this_node = f"xMatePro7@{rig.sim.address}"  # (the module's rig publishes there too)
+
+        def scheduling_of(m) -> str | None:
+            for s in m.status:
+                if s.name == "rci_driver: link" and s.hardware_id == this_node:
+                    return {kv.key: kv.value for kv in s.values}["publisher scheduling"]
+            return None
+
+        said = scheduling_of(diag.wait(lambda m: scheduling_of(m) not in (None, "not started"),
+                                       timeout=10.0))
+        limit = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+        if os.geteuid() == 0 or limit == resource.RLIM_INFINITY or limit >= 3:
+            assert said == "SCHED_FIFO 3"
+            assert _fifo_threads(rig.proc.pid) == [3], rig.output()[-2000:]
+        else:
+            assert said.startswith("normal (SCHED_FIFO 3 refused: ")
+            assert _fifo_threads(rig.proc.pid) == []
+    finally:
+        stop_rig(rig)
 
 
 def test_at_connect_settings_are_applied():

@@ -152,6 +152,26 @@ def test_it_sleeps_until_the_next_due_state_at_most_every_two_ms(rig):
     assert pub._sleep_for(pub._periods(), woke) == MAX_WAKE
 
 
+def test_at_sched_fifo_it_sleeps_at_least_half_as_long_as_it_worked(rig):
+    """A wake-up that worked 4 ms, the next due state already there: at normal priority the
+    publisher sleeps the least it does (0.2 ms), at SCHED_FIFO half of the 4 ms (FIFO_REST), so
+    that under any load it leaves a core's normal processes a third of it."""
+    import time
+
+    from rci_driver.node.publishers import FIFO_REST, MAX_WAKE
+
+    pub, rtp, _ = rig
+    slot = rtp.ring.slot()
+    slot["t_recv"], slot["response_ns"], slot["state"]["message_id"] = time.time() - 0.005, -1, 1
+    rtp.ring.commit()
+    pub._drain(pub._periods())  # the next due state (id 2) was expected 4 ms ago
+    woke = time.monotonic() - 0.004
+    assert pub._sleep_for(pub._periods(), woke) < 0.0005
+    pub.fifo = True
+    wait = pub._sleep_for(pub._periods(), woke)
+    assert FIFO_REST * 0.004 <= wait < min(FIFO_REST * 0.005, MAX_WAKE), wait
+
+
 def test_the_skipped_count_reaches_the_diagnostics(rig):
     from rci_driver.node import diagnostics
     from rci_driver.realtime.records import STATUS_DTYPE
