@@ -117,9 +117,8 @@ def make_realtime(priority: int = 80, cpu: int | None = None) -> RealtimeStatus:
                 lock_memory()
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             fifo = True
-        except (PermissionError, OSError) as e:
-            problems.append(f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or "
-                            "grant rtprio in /etc/security/limits.conf")
+        except OSError as e:
+            problems.append(_fifo_refused(priority, e))
     pinned = None
     if cpu is not None:
         try:
@@ -198,10 +197,15 @@ def raise_thread(priority: int) -> str:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
                               os.sched_param(priority))
-    except (PermissionError, OSError) as e:
-        return (f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or grant rtprio "
-                "in /etc/security/limits.conf")
+    except OSError as e:
+        return _fifo_refused(priority, e)
     return ""
+
+
+def _fifo_refused(priority: int, e: OSError) -> str:
+    """Why SCHED_FIFO was not granted, and what grants it (make_realtime, raise_thread)."""
+    return (f"SCHED_FIFO {priority} refused: {e.strerror or e}; run as root or grant rtprio in "
+            "/etc/security/limits.conf")
 
 
 def make_normal() -> None:
