@@ -167,6 +167,19 @@ class RobotModel:
         if self.n != 7:
             return 0.0
         pin.forwardKinematics(self.pin_model, self.pin_data, self._q(q))
+        return self.elbow_angle_placed()
+
+    def fk_and_elbow(self, q) -> tuple[np.ndarray, float]:
+        """(TCP pose 4x4, elbow angle psi) in one kinematics pass."""
+        m, d = self.pin_model, self.pin_data
+        pin.forwardKinematics(m, d, self._q(q))
+        return pin.updateFramePlacement(m, d, self.tcp_id).homogeneous, self.elbow_angle_placed()
+
+    def elbow_angle_placed(self) -> float:
+        """psi of the joint placements the last kinematics pass (fk, fk_and_jacobian, ...) left
+        in pin_data: the elbow angle of that q without a second pass; 0.0 for 6-joint arms."""
+        if self.n != 7:
+            return 0.0
         return arm_angle(self.pin_model, self.pin_data, with_gradient=False)[0]
 
     def elbow_gradient(self, q) -> tuple[float, np.ndarray]:
@@ -213,6 +226,14 @@ class RobotModel:
         nle = pin.nonLinearEffects(m, d, q, dq)
         g = pin.computeGeneralizedGravity(m, d, q)
         return total, total - nle, nle - g, g
+
+    def torque_and_gravity(self, q, dq, ddq) -> tuple[np.ndarray, np.ndarray]:
+        """(M ddq + C dq + g, g): inverse_dynamics' total and gravity in two passes, not three
+        (the simulator's servo, every cycle)."""
+        m, d = self.pin_model, self.pin_data
+        q = self._q(q)
+        return (pin.rnea(m, d, q, self._q(dq), self._q(ddq)),
+                pin.computeGeneralizedGravity(m, d, q))
 
     def gravity(self, q) -> np.ndarray:
         return pin.computeGeneralizedGravity(self.pin_model, self.pin_data, self._q(q))

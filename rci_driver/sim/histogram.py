@@ -12,7 +12,7 @@ class Histogram:
     """Microsecond histogram with cheap percentiles (the cycle must not sort arrays)."""
 
     def __init__(self) -> None:
-        self.bins = np.zeros(_HIST_US + 1, dtype=np.int64)
+        self.bins = [0] * (_HIST_US + 1)  # a list: += 1 on a Python int, not a numpy scalar
         self.max = 0.0
         self.count = 0
 
@@ -24,16 +24,17 @@ class Histogram:
             self.max = us
 
     def reset(self) -> None:
-        self.bins[:] = 0
+        self.bins = [0] * (_HIST_US + 1)
         self.max = 0.0
         self.count = 0
 
     def summary(self) -> dict:
         if not self.count:
             return {"count": 0}
-        cum = np.cumsum(self.bins)
+        bins = np.array(self.bins)
+        cum = np.cumsum(bins)
         out = {"count": int(self.count), "max": round(self.max, 1)}
         for name, p in (("p50", 0.5), ("p99", 0.99), ("p999", 0.999)):
             out[name] = int(np.searchsorted(cum, p * self.count))
-        out["over_2ms"] = int(self.bins[2000:].sum())
+        out["over_2ms"] = int(bins[2000:].sum())
         return out

@@ -33,10 +33,15 @@ class Violation:
         return ERROR_NAMES[self.bit]
 
 
+def _all(flags: np.ndarray) -> bool:
+    """flags.all(), without numpy's Python-level wrapper (a few checks every cycle)."""
+    return np.count_nonzero(flags) == flags.size
+
+
 def _first_over(values: np.ndarray, limit: np.ndarray) -> int:
     """Index of the first |value| over its limit (NaN counts as over), or -1."""
     ok = np.abs(values) <= limit
-    if ok.all():
+    if _all(ok):
         return -1
     return int(np.flatnonzero(~ok)[0])
 
@@ -57,9 +62,8 @@ class Derivatives:
     def __init__(self, size: int, cycle: float) -> None:
         self.cycle = cycle
         self.x = np.zeros(size)
-        self.v = np.zeros(size)
-        self.a = np.zeros(size)
-        self.j = np.zeros(size)
+        self.vaj = np.zeros((3, size))  # velocity, acceleration, jerk: one array, checked at once
+        self.v, self.a, self.j = self.vaj
         self._v = np.zeros(size)
         self._a = np.zeros(size)
         self.dt = self.dt2 = cycle  # the last two intervals
@@ -159,6 +163,9 @@ class CommandChecks:
         self.joint = Derivatives(n, cycle)
         self.pose = Derivatives(6, cycle)  # (p, accumulated rotation vector)
         self.torque = Derivatives(n, cycle)
+        self._vaj_max = np.array([self.dq_max, self.ddq_max, self.dddq_max])
+        self._vaj_abs = np.zeros((3, n))
+        self._vaj_ok = np.zeros((3, n), dtype=bool)
         self.box = CartesianBox()
         self._last_T = np.eye(4)
         self._pose_x = np.zeros(6)
@@ -184,7 +191,7 @@ class CommandChecks:
     # -- joint space -----------------------------------------------------------------------------
 
     def joint_position(self, q: np.ndarray, what: str = "commanded") -> Violation | None:
-        if (q >= self.q_lo).all() and (q <= self.q_hi).all():
+        if _all(q >= self.q_lo) and _all(q <= self.q_hi):
             return None
         bad = np.flatnonzero(~((q >= self.q_lo) & (q <= self.q_hi)))
         i = int(bad[0])
@@ -210,6 +217,11 @@ class CommandChecks:
             return v
         d = self.joint
         d.push(q, cmd_id if stamp is None else stamp)
+        if full and d.count >= 4:  # the steady case: all three within their limits at once
+            np.abs(d.vaj, out=self._vaj_abs)
+            np.less_equal(self._vaj_abs, self._vaj_max, out=self._vaj_ok)  # NaN: not ok
+            if _all(self._vaj_ok):
+                return None
         if d.count >= 2:
             i = _first_over(d.v, self.dq_max)
             if i >= 0:
@@ -318,7 +330,7 @@ class CommandChecks:
     def measured(self, q: np.ndarray, dq: np.ndarray,
                  v_tcp: np.ndarray | None) -> Violation | None:
         """Measured joint position and velocity; TCP velocity too when `v_tcp` is given."""
-        if not ((q >= self.q_lo).all() and (q <= self.q_hi).all()):
+        if not (_all(q >= self.q_lo) and _all(q <= self.q_hi)):
             i = int(np.flatnonzero(~((q >= self.q_lo) & (q <= self.q_hi)))[0])
             return Violation(ErrorBit.ACTUAL_JOINT_POSITION,
                              f"measured joint {i + 1} position {q[i]:.6g} rad is outside "

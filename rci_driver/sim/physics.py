@@ -70,6 +70,8 @@ class Physics:
         self.T = np.eye(4)
         self.J = np.zeros((6, n))
         self.v_tcp = np.zeros(6)
+        self.psi = 0.0  # elbow angle at q (7-joint arms), kept with T and J
+        self._psi_q = b""
         # external wrench (at the TCP, base axes): the true one and the controller's estimate
         self.f_ext = np.zeros(6)
         self.f_active = False
@@ -174,6 +176,10 @@ class Physics:
     def update_kinematics(self) -> None:
         """Pose, Jacobian, TCP twist and estimated external joint torques at the present q."""
         self.T, self.J = self.model.fk_and_jacobian(self.q)
+        key = self.q.tobytes()
+        if key != self._psi_q:  # from the placements of the same pass: no second FK
+            self._psi_q = key
+            self.psi = self.model.elbow_angle_placed()
         np.dot(self.J, self.dq, out=self.v_tcp)
         np.dot(self.J.T, self.f_est, out=self.tau_ext)
 
@@ -192,7 +198,7 @@ class Physics:
         """Computed-torque PD on (q_t, dq_t); the wrench deflects it through the true dynamics."""
         q, dq = self.q, self.dq
         ddq_des = self.kp * (self.q_t - q) + self.kd * (self.ff * self.dq_t - dq)
-        tau_id, _, _, self.g = self.model.inverse_dynamics(q, dq, ddq_des)
+        tau_id, self.g = self.model.torque_and_gravity(q, dq, ddq_des)
         if self.f_active:
             self.ddq = self.model.forward_dynamics(q, dq, tau_id, self.f_ext)
         else:

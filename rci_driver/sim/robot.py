@@ -174,7 +174,7 @@ class SimRobot:
                 self.reflex(v)
         if self.motor_on and not self.dragging:
             over = np.abs(ph.tau_ext) > self.collision_thresholds
-            if over.any():
+            if np.count_nonzero(over):
                 i = int(np.flatnonzero(over)[0])
                 self.reflex(Violation(
                     ErrorBit.COLLISION, f"external torque on joint {i + 1} is "
@@ -233,7 +233,7 @@ class SimRobot:
     def robot_mode(self) -> RobotMode:
         if self.estop != SafetyStopState.NONE:
             return RobotMode.USER_STOPPED
-        if self.errors.any():
+        if np.count_nonzero(self.errors):
             return RobotMode.REFLEX
         if self.moving:
             return RobotMode.MOVE

@@ -100,6 +100,32 @@ def test_joint_position_is_followed_with_lag_then_converges(client, sim):
     assert np.abs(client.q(client.fresh_state()) - held).max() < 1e-3  # holds after StopMove
 
 
+def test_each_state_reports_the_kinematics_of_its_own_joints(client):
+    """The measured pose and elbow angle are the model's of the state's q, the commanded pose
+    and elbow angle those of its q_c, to the bit, in every state of a move: the simulator
+    takes them from its physics' kinematics pass and recomputes the commanded ones only when
+    q_c changes, and none may be a cycle old."""
+    from rci_driver.kinematics import RobotModel
+    from rci_driver.spec import load_spec
+
+    model = RobotModel(load_spec("xMatePro7"))
+    s0 = start(client, 0, 1)
+    q0 = client.q(s0)
+    step = np.array([0.1, -0.05, 0.08, 0.1, 0.05, -0.05, 0.1])
+    states = drive(client, "joint",
+                   lambda t: q0 + step * (1 - math.cos(min(t, 0.3) * math.pi / 0.3)) / 2, 400)
+    assert not bits_after(states), wire.error_names(states[-1]["errors"])
+    moved = 0
+    for s in states:
+        q, q_c = client.q(s), client.packing.unpack(s["q_c"])
+        moved += not np.array_equal(q, q0)
+        assert float(s["psi_m"]) == model.elbow_angle(q), int(s["message_id"])
+        assert np.array_equal(s["toolTobase_pos_m"].reshape(4, 4), model.fk(q))
+        assert float(s["psi_c"]) == model.elbow_angle(q_c)
+        assert np.array_equal(s["toolTobase_pos_c"].reshape(4, 4), model.fk(q_c))
+    assert moved > 300
+
+
 def test_cartesian_position_follows_the_pose(client):
     s0 = start(client, 1, 2)
     T0 = s0["toolTobase_pos_m"].reshape(4, 4).copy()

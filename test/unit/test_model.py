@@ -429,6 +429,27 @@ def test_inverse_dynamics_split_and_energy(robot):
         np.testing.assert_allclose(robot.inverse_dynamics(q, 2 * dq, ddq)[2], 4 * cor, atol=1e-9)
 
 
+def test_the_one_pass_calls_give_what_the_separate_ones_give(robot):
+    """fk_and_elbow, elbow_angle_placed after fk_and_jacobian and torque_and_gravity (the
+    simulator's cycle) are the same numbers, to the bit, as fk, elbow_angle and
+    inverse_dynamics' total and gravity: fewer passes, not another computation."""
+    rng = np.random.default_rng(12)
+    n = robot.n
+    robot.set_tcp(tool())
+    robot.set_load(1.5, np.array([0.01, 0.0, 0.05]), np.diag([0.01, 0.01, 0.005]))
+    for _ in range(5):
+        q, dq, ddq = random_q(robot.spec, rng), rng.uniform(-1, 1, n), rng.uniform(-5, 5, n)
+        T, psi = robot.fk_and_elbow(q)
+        assert np.array_equal(T, robot.fk(q)) and psi == robot.elbow_angle(q)
+        T, J = robot.fk_and_jacobian(q)
+        assert robot.elbow_angle_placed() == robot.elbow_angle(q)
+        tau, g = robot.torque_and_gravity(q, dq, ddq)
+        total, _, _, gravity = robot.inverse_dynamics(q, dq, ddq)
+        assert np.array_equal(tau, total) and np.array_equal(g, gravity)
+        if n == 7:
+            assert psi != 0.0  # a 7-joint arm's elbow angle was computed, not defaulted
+
+
 def test_load_changes_gravity_by_weight_times_lever(robot):
     """Joint 2's axis is horizontal through the shoulder: the extra torque is m g times the load's
     horizontal distance from that axis."""
