@@ -268,7 +268,8 @@ class UdpLink:
                         self.last_rejected_source, self.last_malformed, self.send_dropped)
 
     def recv_state(self, out: np.ndarray, timeout: float, spin_after: float | None = None,
-                   on_spin: Callable[[], None] | None = None, polite: bool = False) -> bool:
+                   on_spin: Callable[[], None] | None = None, polite: bool = False,
+                   spin_until: float | None = None) -> bool:
         """Receive the next valid RobotState from the controller into `out` (a wire.new_state()
         record); False if none arrived within `timeout` s (0: only what is already queued).
         Foreign and malformed datagrams are counted and skipped; `out` changes only on True.
@@ -279,11 +280,13 @@ class UdpLink:
         when the spinning starts and every WARM_EVERY s of it (the loop warms its working set
         there: the spin itself would push it out of the caches); `polite`: yield
         the CPU on every poll of the spin (at real-time priority, so that another task of the
-        same priority, e.g. a simulator on this core, runs at once instead of after the spin)."""
+        same priority, e.g. a simulator on this core, runs at once instead of after the spin);
+        `spin_until` (s from now): the busy-poll ends there and the rest of the wait is asleep
+        (None: it goes on to the timeout)."""
         sock = self._sock
         if sock is None:
             raise NotConnected("the UDP link is closed")
-        deadline = spin_from = -1.0
+        deadline = spin_from = spin_end = -1.0
         while True:
             try:
                 n, src = sock.recvfrom_into(self._buf)
@@ -294,12 +297,15 @@ class UdpLink:
                         return False
                     deadline = now + timeout
                     spin_from = next_warm = deadline if spin_after is None else now + spin_after
+                    spin_end = deadline if spin_until is None else now + spin_until
                 elif now >= deadline:
                     return False
-                if now < spin_from:  # sleep (woken by a datagram) until the spinning starts;
-                    # select, not poll: poll's timeout is whole milliseconds, rounded up, so a
-                    # sub-millisecond sleep before a spin would outlast the state it waits for
-                    select.select(self._readable, (), (), max(min(spin_from, deadline) - now, 0.0))
+                if now < spin_from or now >= spin_end:  # sleep (woken by a datagram) until
+                    # the spinning starts, or after it; select, not poll: poll's timeout is whole
+                    # milliseconds, rounded up, so a sub-millisecond sleep before a spin would
+                    # outlast the state it waits for
+                    wake = spin_from if now < spin_from else deadline
+                    select.select(self._readable, (), (), max(min(wake, deadline) - now, 0.0))
                 elif on_spin is not None and now >= next_warm:
                     on_spin()
                     next_warm = time.monotonic() + WARM_EVERY
@@ -338,6 +344,7 @@ class UdpLink:
             if deadline < 0:  # as on the first empty receive above
                 deadline = now + timeout
                 spin_from = next_warm = deadline if spin_after is None else now + spin_after
+                spin_end = deadline if spin_until is None else now + spin_until
             elif now >= deadline:
                 return False
 

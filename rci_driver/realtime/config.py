@@ -40,6 +40,13 @@ class LoopConfig:
     # with 150 22 %, the tail no worse in two of three pairs of 30 s runs (bench_loop's wave).
     # At real-time priority only with a spin slot (scheduling.SpinClaim), else the loop sleeps.
     spin: float = 0.00015
+    # s the busy-poll goes on past the state's place on the grid when the state is late, before
+    # the wait is asleep again. The simulator (and a controller's own jitter) is late by a few
+    # hundred µs at times; a loop that slept through it then waited for its halted vCPU to wake
+    # (0.4-1.8 ms on the 2-core VM: 6 of the 10 answers later than 300 µs in a traced run of
+    # bench_node's node phases came after a spin that had ended). Only ever spent on a late
+    # state; at most spin + late_spin of busy-polling per cycle.
+    late_spin: float = 0.0004
     # Busy-wait at the lowest real-time priority (scheduling.SpinPriority) instead of the loop's
     # own. Off by default: the kernel wakes a real-time task on its last CPU when what runs
     # there has a lower priority, so a simulator or another loop woken at FIFO 80 preempted a

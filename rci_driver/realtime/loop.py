@@ -32,7 +32,9 @@ of the last cycles and the host's hook: snapshot, recording). Joint outputs in t
 through on Python floats and struct (no numpy call between arrival and send). While the next
 state is due (from `LoopConfig.spin` before its place on the grid the states arrive on: the
 earliest arrivals, kept in `_account`) the loop busy-polls and warms that path (a dry run of the
-shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches.
+shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches; a
+late state is busy-polled for up to LoopConfig.late_spin past its place (a halted CPU would wake
+late for it too).
 A controller that does not read the state (Controller.reads_state = False: a trajectory in time)
 runs a cycle ahead: right after a send it is asked for the next cycle's output and the shaper
 proposes that output's command (JointShaper.propose); the state's arrival then only adds the
@@ -43,9 +45,10 @@ after MotionFinished (the shaper settling on its last output) is proposed ahead 
 At real-time priority it spins only with one of the machine's spin slots (SpinClaim: one core
 fewer than there are, shared by every loop on the machine), at its own priority (or, with
 LoopConfig.spin_low, at the lowest real-time one until its state arrives: SpinPriority),
-yields on every poll of the spin to tasks of the same priority, and never spins past the
-state's deadline: a late state is waited for asleep. Nothing here logs, locks or allocates per cycle
-beyond small numpy temporaries in the non-steady shaping paths.
+yields on every poll of the spin to tasks of the same priority, and never spins more than
+late_spin past the state's place: a later or lost state is waited for asleep. Nothing here
+logs, locks or allocates per cycle beyond small numpy temporaries in the non-steady shaping
+paths.
 """
 
 from __future__ import annotations
@@ -400,17 +403,25 @@ class RealtimeLoop:
         none came within the state timeout (counted; nothing is sent: see the module
         docstring). Behind after a slow cycle: keep only the newest of the queued states."""
         perf = time.perf_counter_ns
-        spin_after = None
+        spin_after = spin_until = None
+        warm = self._warm
         # The spin is timed by the arrival grid (_account), not by the last state's arrival:
         # then the spin after a late state started late by as much, and the next state, on
         # time, woke a halted CPU; and each spin lasted `spin` plus the states' usual lateness.
+        # A late state is spun for (at once, without the warm-up) up to late_spin past its
+        # place; later than that, or lost, it is waited for asleep.
         if m.spin_lead is not None:
-            spin_after = (m.t_due + m.spin_lead - perf()) * 1e-9
-            if spin_after < 0:  # the state is late: wait asleep
-                spin_after = None
+            now = perf()
+            spin_until = (m.t_due + m.spin_end - now) * 1e-9
+            if spin_until <= 0:
+                spin_until = None
+            else:
+                spin_after = (m.t_due + m.spin_lead - now) * 1e-9
+                if spin_after < 0:
+                    spin_after, warm = 0.0, None
         # self._receive(), one call less: this runs every cycle
-        if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after,
-                                   self._warm, self._polite):
+        if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after, warm,
+                                   self._polite, spin_until):
             m.waits += 1
             if m.waits >= m.lost_waits and perf() - m.t_state > m.lost_ns:
                 raise NotConnected(f"no RobotState for {self.config.lost_timeout * 1000:.0f} ms "

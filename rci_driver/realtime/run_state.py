@@ -15,8 +15,8 @@ class RunState:
     """What one run carries from cycle to cycle (its steps share it; made once per run)."""
 
     __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
-                 "lost_ns", "lost_waits", "waits", "late_budget_ns", "behind_ns", "t_state",
-                 "cycle_ns", "t_due", "due_id", "last_id", "mid", "steps",
+                 "spin_end", "lost_ns", "lost_waits", "waits", "late_budget_ns", "behind_ns",
+                 "t_state", "cycle_ns", "t_due", "due_id", "last_id", "mid", "steps",
                  "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed",
                  "ahead_ok", "ahead", "ready", "max_steps", "coast_ns")
 
@@ -32,6 +32,7 @@ class RunState:
         self.shape = shaper.shape_values if self.joint_fast else shaper.shape
         self.cycle = cycle
         self.spin_lead = int((cycle - cfg.spin) * 1e9) if spinning else None
+        self.spin_end = int((cycle + cfg.late_spin) * 1e9)  # a late state: spin until then
         self.lost_ns = cfg.lost_timeout * 1e9
         self.lost_waits = cfg.lost_waits(cfg.state_timeout)
         self.waits = 0  # empty waits for a state since the last one

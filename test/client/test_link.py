@@ -281,6 +281,24 @@ def test_udp_timeout_latest_and_drain(udp):
     assert not link.recv_state(out, 0.0)
 
 
+def test_udp_busy_polls_only_inside_its_spin_window(udp):
+    """spin_after / spin_until: asleep before the window and after it (the CPU the receive
+    takes is the window's, not the timeout's), and a state inside it is received."""
+    link, ctrl, _ = udp
+    out = wire.new_state()
+    wall, cpu = time.monotonic(), time.thread_time()
+    assert not link.recv_state(out, 0.2, spin_after=0.05, spin_until=0.07)
+    wall, cpu = time.monotonic() - wall, time.thread_time() - cpu
+    assert wall >= 0.195
+    assert cpu < 0.06, f"{cpu * 1e3:.1f} ms of CPU for a 20 ms spin window in a 200 ms wait"
+    wall, cpu = time.monotonic(), time.thread_time()
+    assert not link.recv_state(out, 0.06, spin_after=0.0)  # no spin_until: spins to the timeout
+    assert time.thread_time() - cpu > 0.3 * (time.monotonic() - wall)
+    threading.Timer(0.03, ctrl.sendto, (state_bytes(4), link.local)).start()
+    assert link.recv_state(out, 0.2, spin_after=0.0, spin_until=0.01)  # woken, asleep
+    assert out["message_id"] == 4
+
+
 def test_udp_send_command_sends_the_record_bytes(udp):
     link, ctrl, _ = udp
     cmd = wire.new_command()

@@ -56,7 +56,8 @@ class FakeLink:
         self.sent: list[np.ndarray] = []
         self.answered: list[int] = []  # the message_id of the state before each send
 
-    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False) -> bool:
+    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False,
+                   spin_until=None) -> bool:
         if timeout == 0.0:
             if not self.queued:
                 return False
@@ -546,8 +547,11 @@ class TimedLink(FakeLink):
         self.late_at = late_at
         self.t0: float | None = None
         self.spin_from: dict[int, float] = {}  # handed index -> perf_counter the spin began
+        self.receive_args: dict[int, list] = {}  # handed index -> (perf_counter, spin_after,
+        # spin_until, on_spin) of each receive that waited for it
 
-    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False) -> bool:
+    def recv_state(self, out, timeout, spin_after=None, on_spin=None, polite=False,
+                   spin_until=None) -> bool:
         now = time.perf_counter()
         if self.t0 is None:
             self.t0 = now
@@ -555,7 +559,12 @@ class TimedLink(FakeLink):
         if timeout != 0.0 and spin_after is not None:
             self.spin_from[k] = now + spin_after
         if timeout != 0.0:
+            self.receive_args.setdefault(k, []).append((now, spin_after, spin_until, on_spin))
             arrival = self.t0 + k * 1e-3 + self.late_at.get(k, 0.0)
+            if arrival - now > timeout:  # it times out first, after the timeout's wait
+                while time.perf_counter() < now + timeout:
+                    pass
+                return False
             while time.perf_counter() < arrival:  # the datagram is on its way
                 pass
         return super().recv_state(out, timeout, spin_after, on_spin, polite)
@@ -578,6 +587,36 @@ def test_the_spin_is_timed_by_the_arrival_grid_not_by_a_late_state():
     # delay that made states read late moves it by 1/64 of the delay), not 0.4 ms after it
     assert link.spin_from[16] - grid[16] < 0.0002, link.spin_from[16] - grid[16]
     assert abs(link.spin_from[25] - grid[25]) < 0.0002, link.spin_from[25] - grid[25]
+
+
+def test_a_late_state_is_busy_polled_for_up_to_late_spin_then_waited_for_asleep():
+    """A receive that starts after the spin's start (the state is late; here after a short
+    state timeout) spins at once, without the warm-up, until late_spin past the state's place;
+    one that starts later than that sleeps (a halted CPU woke late for a state the loop had
+    slept through)."""
+    spin, late_spin = 0.00015, 0.0004
+    link = TimedLink(states=30, late_at={12: 0.0003, 20: 0.0009})
+    cfg = LoopConfig(late_budget=10.0, lost_timeout=60.0, spin=spin, late_spin=late_spin,
+                     state_timeout=0.0002)
+    loop = RealtimeLoop(link, SPEC, cfg)
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    seen = {"before": 0, "late": 0, "asleep": 0}
+    for k in (10, 12, 20):
+        place = link.t0 + k * 1e-3  # the state's place on the grid
+        for now, spin_after, spin_until, on_spin in link.receive_args[k]:
+            if now < place - spin - 5e-5:  # before the spin: it starts there, warm-up first
+                assert spin_after > 0 and on_spin is not None, (k, now - place)
+                assert abs(now + spin_until - (place + late_spin)) < 5e-5
+                seen["before"] += 1
+            elif place - spin + 5e-5 < now < place + late_spin - 5e-5:
+                assert spin_after == 0.0 and on_spin is None, (k, now - place, spin_after)
+                assert 0 < spin_until <= late_spin + spin
+                seen["late"] += 1
+            elif now > place + late_spin + 5e-5:
+                assert spin_after is None and spin_until is None, (k, now - place)
+                seen["asleep"] += 1
+    assert all(seen.values()), seen
 
 
 def test_the_host_sees_each_cycle_and_every_unanswered_state():
