@@ -113,7 +113,8 @@ class Recorder:
         few kB, so the queue holds at most about queue_limit * 2 kB. `model`: the arm, for the
         joint count of the loop records (else write_robot_model sets it; default 7 joints)."""
         if compression not in COMPRESSIONS:
-            raise ValueError(f"compression {compression!r}: expected one of zstd, lz4, none")
+            names = ", ".join(name for name in COMPRESSIONS if name)
+            raise ValueError(f"compression {compression!r}: expected one of {names}")
         if queue_limit < 1:
             raise ValueError(f"queue_limit {queue_limit!r} must be >= 1")
         if not (flush_interval > 0):

@@ -279,6 +279,13 @@ def test_cdr_size_is_exact():
         assert len(again) == len(data), typ
 
 
+@pytest.mark.unit
+def test_an_unknown_compression_is_refused_naming_the_choices(tmp_path):
+    with pytest.raises(ValueError, match=r"compression 'gzip': expected one of zstd, lz4, none$"):
+        Recorder(tmp_path, compression="gzip")
+    assert not any(tmp_path.iterdir())  # refused before anything was written
+
+
 def test_loop_batches_between_published_messages_are_encoded_together(tmp_path, monkeypatch):
     """The node queues one small loop batch a ms with the published messages between them:
     a drain encodes its batches in one call (numpy's per-call cost is what a small batch
