@@ -289,20 +289,23 @@ SPIN_PRIORITY = 1  # the real-time priority a loop busy-waits at (SpinPriority)
 
 
 class SpinPriority:
-    """The loop's priority while it busy-waits, with LoopConfig.spin_low (off by default): the
-    lowest real-time one, its own again once its state has arrived. The kernel puts a woken
-    real-time task on another core only where a task of lower priority runs, so a loop woken
-    while another spins may take the spinner's core; but a task woken on the spinner's core
-    then preempts it even with the other core idle, and the spinner waits for that core to
-    wake (bench_loop --arms 2, idle: its p99 296-474 µs), which is why it is not the default."""
+    """The loop's priority while it busy-waits: for a late state (LoopConfig.late_spin) one
+    under its own (`below` 1); in every spin with LoopConfig.spin_low (off by default) the
+    lowest real-time one (`below` None). Its own again once its state has arrived, or when it
+    waits asleep. Why spin_low is off: the kernel puts a woken real-time task on another core
+    only where a task of lower priority runs, so a loop woken while another spins may take the
+    spinner's core; but a task woken on the spinner's core then preempts it even with the
+    other core idle, and the spinner waits for that core to wake (bench_loop --arms 2, idle:
+    its p99 296-474 µs). A late state's spin only waits for what is late already."""
 
     __slots__ = ("low", "_policy", "_work", "_spin")
 
-    def __init__(self) -> None:
+    def __init__(self, below: int | None = None) -> None:
         self._policy = os.sched_getscheduler(0)
         work = os.sched_getparam(0).sched_priority
         self._work = os.sched_param(work)
-        self._spin = os.sched_param(SPIN_PRIORITY) if work > SPIN_PRIORITY else None
+        spin = SPIN_PRIORITY if below is None else max(work - below, SPIN_PRIORITY)
+        self._spin = os.sched_param(spin) if work > spin else None
         self.low = False
 
     def lower(self) -> None:

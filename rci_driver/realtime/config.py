@@ -45,7 +45,9 @@ class LoopConfig:
     # hundred µs at times; a loop that slept through it then waited for its halted vCPU to wake
     # (0.4-1.8 ms on the 2-core VM: 6 of the 10 answers later than 300 µs in a traced run of
     # bench_node's node phases came after a spin that had ended). Only ever spent on a late
-    # state; at most spin + late_spin of busy-polling per cycle.
+    # state; at most spin + late_spin of busy-polling per cycle, the late part one under the
+    # loop's priority (scheduling.SpinPriority): it yields to a simulator's physics (one under
+    # its own) and gives way to every loop and simulator, which may be what makes it late.
     late_spin: float = 0.0004
     # Busy-wait at the lowest real-time priority (scheduling.SpinPriority) instead of the loop's
     # own. Off by default: the kernel wakes a real-time task on its last CPU when what runs

@@ -33,8 +33,8 @@ through on Python floats and struct (no numpy call between arrival and send). Wh
 state is due (from `LoopConfig.spin` before its place on the grid the states arrive on: the
 earliest arrivals, kept in `_account`) the loop busy-polls and warms that path (a dry run of the
 shaper and the packing, every link.WARM_EVERY), so the cycle does not start on cold caches; a
-late state is busy-polled for up to LoopConfig.late_spin past its place (a halted CPU would wake
-late for it too).
+late state is busy-polled for up to LoopConfig.late_spin past its place, one under the loop's
+priority (a halted CPU would wake late for it too).
 A controller that does not read the state (Controller.reads_state = False: a trajectory in time)
 runs a cycle ahead: right after a send it is asked for the next cycle's output and the shaper
 proposes that output's command (JointShaper.propose); the state's arrival then only adds the
@@ -310,22 +310,27 @@ class RealtimeLoop:
         self._polite = at_realtime_priority()
         claim = SpinClaim() if self._polite and self.config.spin > 0 else None
         self.spinning = self.config.spin > 0 and (claim is None or claim.granted)
-        self._spin_priority = (SpinPriority() if claim is not None and claim.granted
-                               and self.config.spin_low else None)
+        slot = claim is not None and claim.granted
+        self._spin_priority = SpinPriority() if slot and self.config.spin_low else None
+        # a late state's spin: one under the loop's own priority, level with a simulator's
+        # physics (which it yields to), above the state publisher and every normal process
+        self._late_priority = SpinPriority(below=1) if slot else None
         try:
             return self._run(controller)
         finally:
             if self._n_passed:
                 self._hand_passed()
-            if self._spin_priority is not None:
-                self._spin_priority.restore()
-                self._spin_priority = None
+            for priority in (self._spin_priority, self._late_priority):
+                if priority is not None:
+                    priority.restore()
+            self._spin_priority = self._late_priority = None
             self._shaper = self._warm_q = None
             if claim is not None:
                 claim.release()
 
     _polite = False
-    _spin_priority: SpinPriority | None = None  # spinning at real-time priority (a spin slot)
+    _spin_priority: SpinPriority | None = None  # LoopConfig.spin_low, with a spin slot
+    _late_priority: SpinPriority | None = None  # a late state's spin, with a spin slot
     _shaper = None
     _warm_q = None
 
@@ -404,12 +409,14 @@ class RealtimeLoop:
         docstring). Behind after a slow cycle: keep only the newest of the queued states."""
         perf = time.perf_counter_ns
         spin_after = spin_until = None
-        warm = self._warm
+        warm, late = self._warm, self._late_priority
         # The spin is timed by the arrival grid (_account), not by the last state's arrival:
         # then the spin after a late state started late by as much, and the next state, on
         # time, woke a halted CPU; and each spin lasted `spin` plus the states' usual lateness.
         # A late state is spun for (at once, without the warm-up) up to late_spin past its
-        # place; later than that, or lost, it is waited for asleep.
+        # place, one under the loop's priority (a simulator's physics on this core, maybe what
+        # makes it late, goes first); later than that, or lost, it is waited for asleep, at
+        # the loop's own priority.
         if m.spin_lead is not None:
             now = perf()
             spin_until = (m.t_due + m.spin_end - now) * 1e-9
@@ -419,6 +426,10 @@ class RealtimeLoop:
                 spin_after = (m.t_due + m.spin_lead - now) * 1e-9
                 if spin_after < 0:
                     spin_after, warm = 0.0, None
+                    if late is not None:
+                        late.lower()
+        if spin_after is None and late is not None and late.low:
+            late.restore()
         # self._receive(), one call less: this runs every cycle
         if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after, warm,
                                    self._polite, spin_until):
@@ -434,9 +445,9 @@ class RealtimeLoop:
         t_prev = m.t_state
         m.t_state = perf()
         m.waits = 0
-        spin_priority = self._spin_priority
-        if spin_priority is not None and spin_priority.low:
-            spin_priority.restore()  # the cycle's work at the loop's own priority (in its time)
+        for priority in (self._spin_priority, late):
+            if priority is not None and priority.low:
+                priority.restore()  # the cycle's work at the loop's own priority (in its time)
         if m.t_state - t_prev > m.behind_ns:  # woken late or a slow cycle: answer the newest
             self._catch_up()
         return True

@@ -5,6 +5,7 @@ command sent; running out of script ends the run with ScriptEnded."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -616,6 +617,52 @@ def test_a_late_state_is_busy_polled_for_up_to_late_spin_then_waited_for_asleep(
             elif now > place + late_spin + 5e-5:
                 assert spin_after is None and spin_until is None, (k, now - place)
                 seen["asleep"] += 1
+    assert all(seen.values()), seen
+
+
+def test_a_late_state_is_spun_for_one_under_the_loops_priority():
+    """A loop at real-time priority with a spin slot spins for a late state one under its own
+    priority (level with a simulator's physics, which it yields to; under every loop and
+    simulator) and is back at its own for the cycle's work and for a wait asleep."""
+    from rci_driver import scheduling as rt
+
+    status = rt.make_realtime(40)
+    if not status.fifo:
+        pytest.skip(f"no real-time priority here: {status.problem}")
+    try:
+        link = TimedLink(states=30, late_at={12: 0.0003, 20: 0.0009})
+        prios: dict[int, list[tuple[float, int]]] = {}
+        recv = link.recv_state
+
+        def recv_state(out, timeout, *args, **kw):
+            if timeout != 0.0:
+                prios.setdefault(link.handed + 1, []).append(
+                    (time.perf_counter(), os.sched_getparam(0).sched_priority))
+            return recv(out, timeout, *args, **kw)
+
+        link.recv_state = recv_state
+        spin, late_spin = 0.00015, 0.0004
+        loop = RealtimeLoop(link, SPEC, LoopConfig(late_budget=10.0, lost_timeout=60.0,
+                                                  spin=spin, late_spin=late_spin,
+                                                  state_timeout=0.0002))
+        with pytest.raises(ScriptEnded):
+            loop.run(joint_controller())
+        after = os.sched_getparam(0).sched_priority
+    finally:
+        rt.make_normal()
+    if not loop.spinning:
+        pytest.skip("no spin slot free on this machine (another loop holds it)")
+    assert after == 40
+    seen = {"own": 0, "under": 0}
+    for k in (10, 12, 20):
+        place = link.t0 + k * 1e-3
+        for now, prio in prios[k]:
+            if now < place - spin - 5e-5 or now > place + late_spin + 5e-5:
+                assert prio == 40, (k, now - place, prio)
+                seen["own"] += 1
+            elif place - spin + 5e-5 < now < place + late_spin - 5e-5:
+                assert prio == 39, (k, now - place, prio)
+                seen["under"] += 1
     assert all(seen.values()), seen
 
 
