@@ -445,9 +445,12 @@ class RealtimeLoop:
         t_prev = m.t_state
         m.t_state = perf()
         m.waits = 0
-        for priority in (self._spin_priority, late):
-            if priority is not None and priority.low:
-                priority.restore()  # the cycle's work at the loop's own priority (in its time)
+        # the cycle's work at the loop's own priority (in its time)
+        if late is not None and late.low:
+            late.restore()
+        spin_priority = self._spin_priority
+        if spin_priority is not None and spin_priority.low:
+            spin_priority.restore()
         if m.t_state - t_prev > m.behind_ns:  # woken late or a slow cycle: answer the newest
             self._catch_up()
         return True

@@ -34,7 +34,7 @@ class StateReport:
         # arm's joints are its first wire slots (every model so far; the unused slot of a 6-joint
         # arm stays 0), else arrays packed into the record at the end of each fill.
         self._packing = robot.packing
-        if np.array_equal(robot.spec.wire_slots, np.arange(n)):
+        if robot.packing.contiguous:
             self._j = {name: rec[name][:n] for name in wire.JOINT_FIELDS}
             self._scatter: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
         else:
