@@ -14,9 +14,10 @@ success rate >= 99.95 %, no run of >= 3 missed cycles. --cpu pins both clients (
 --arms 2: two simulators (xMatePro7, xMate3) and two clients in two processes at once, both
 echoes, then both rci_driver loops, with the default real-time settings (the spin slot rule of
 rt.SpinClaim decides which loop may busy-wait; --spin-us 0 turns the spin off in both). The
-last line is the ratio of the p99.9s.
+last line is the ratio of the p99.9s. --idle-poll: every CPU's idle time polled for the whole
+run, the echo's phases included (rci_driver.realtime.idle_poll, the node's realtime.idle_poll).
 
-    .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--cpu 1] [--arms 2]
+    .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--cpu 1] [--arms 2] [--idle-poll]
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import os
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers import run as control  # noqa: E402
 from rci_driver.errors import RciError  # noqa: E402
+from rci_driver.realtime.idle_poll import IdlePoll  # noqa: E402
 from rci_driver.realtime.loop import LoopConfig, MotionFinished  # noqa: E402
 from rci_driver.scheduling import gc_paused, host_steal_s, make_normal, make_realtime  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
@@ -290,6 +292,9 @@ def main() -> None:
                     help="2: two simulators and two loops at once (xMatePro7 and xMate3)")
     ap.add_argument("--sim-arg", action="append", default=[],
                     help="a simulator option, e.g. --sim-arg=--command-policy=first-per-id")
+    ap.add_argument("--idle-poll", action="store_true",
+                    help="the CPUs' idle time polled for the whole run, echo included "
+                         "(rci_driver.realtime.idle_poll)")
     args = ap.parse_args()
     global SIM_ARGS
     SIM_ARGS = tuple(args.sim_arg)
@@ -301,20 +306,22 @@ def main() -> None:
           f"per run, client SCHED_FIFO {args.priority}, {os.cpu_count()} cores"
           f"{f', clients pinned to CPU {args.cpu}' if args.cpu is not None else ''}, load "
           f"average {os.getloadavg()[0]:.2f}"
-          f"{', simulator ' + ' '.join(SIM_ARGS) if SIM_ARGS else ''}")
+          f"{', simulator ' + ' '.join(SIM_ARGS) if SIM_ARGS else ''}"
+          f"{', idle time polled' if args.idle_poll else ''}")
     ratios, reading = {}, {}
-    for load in loads:
-        h = hog() if load == "hog" else None
-        try:
-            if args.arms == 2:
-                ratios[load] = two_arms(load, args.seconds, args.priority, spin)
-            else:
-                ratios[load], reading[load] = one_load(load, args.model, args.seconds,
-                                                       args.priority, spin)
-        finally:
-            if h is not None:
-                h.kill()
-                h.wait()
+    with IdlePoll() if args.idle_poll else nullcontext():
+        for load in loads:
+            h = hog() if load == "hog" else None
+            try:
+                if args.arms == 2:
+                    ratios[load] = two_arms(load, args.seconds, args.priority, spin)
+                else:
+                    ratios[load], reading[load] = one_load(load, args.model, args.seconds,
+                                                           args.priority, spin)
+            finally:
+                if h is not None:
+                    h.kill()
+                    h.wait()
     if reading:
         print("ratio p99.9 rci_driver (callback reads the state)/echo: "
               + " ".join(f"{k} {v:.1f}" for k, v in reading.items()))

@@ -54,6 +54,7 @@ os.environ.update(ros_env())
 
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers import run as control  # noqa: E402
+from rci_driver.realtime.idle_poll import IdlePoll  # noqa: E402
 from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
 
@@ -495,8 +496,12 @@ def main() -> None:
     ap.add_argument("--spin-us", type=float, default=None,
                     help="the loops' busy-poll before a state is due (realtime.spin_us; default "
                          "LoopConfig.spin)")
+    ap.add_argument("--idle-poll", action="store_true",
+                    help="the CPUs' idle time polled for the whole run, echo included "
+                         "(rci_driver.realtime.idle_poll, the node's realtime.idle_poll)")
     args = ap.parse_args()
     h = hog() if args.hog else None
+    poll = IdlePoll().start() if args.idle_poll else None
     try:
         s0 = host_steal_s()
         client = run_client(args.model, args.seconds, args.priority, args.spin_us)
@@ -507,10 +512,13 @@ def main() -> None:
             node["responses"], node["slowest"] = recorded_responses(bag, node["moving_wall"])
         s2 = host_steal_s()
     finally:
+        if poll is not None:
+            poll.stop()
         if h is not None:
             h.kill()
             h.wait()
-    print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, load average "
+    print(f"{args.model}, loop priority {args.priority}, hog: {args.hog}, idle poll: "
+          f"{args.idle_poll}, load average "
           f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
           f"{s2 - s1:.2f} s during the node's phases")
     report(client, node, args.seconds, args.hog)

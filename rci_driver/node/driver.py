@@ -90,10 +90,13 @@ class Driver:
                                    None if cpu < 0 else cpu, LOG_CAPACITY, loop,
                                    preload=tuple(p.factory for p in self.plugins.values()),
                                    source_port=None if c["state_source_port"] < 0
-                                   else c["state_source_port"])
+                                   else c["state_source_port"],
+                                   idle_poll=c["realtime.idle_poll"])
         self.realtime = self.rtp.start()
         rt = RealtimeStatus.from_dict(self.realtime)
         text = f"real-time loop: {rt.granted()}"
+        if self.rtp.idle_poll is not None:
+            text += f"; idle time polled on CPUs {self.rtp.idle_poll.cpus} (realtime.idle_poll)"
         if rt.problem:
             self.log.warn(f"{text}; {rt.problem} (commands may be late: see diagnostics)")
         else:

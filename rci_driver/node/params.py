@@ -100,6 +100,8 @@ SCHEMA: dict[str, P] = {
                                      "publisher (0 = normal)"),
     "realtime.spin_us": P(float, None, 0.0, 900.0, "busy-wait before each state is due",
                           unit="us"),
+    "realtime.idle_poll": P(bool, None, description="spend the CPUs' idle time polling "
+                            "(SCHED_IDLE), so that no wake-up waits for a halted CPU"),
     "realtime.cutoff_hz": P(float, None, 1.0, 1000.0, "command low-pass cut-off", unit="Hz"),
     "realtime.on_controller_error": P(str, None, description="controller fault policy",
                                       choices=("stop", "hold")),

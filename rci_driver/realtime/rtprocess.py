@@ -27,6 +27,7 @@ from rci_driver.client.link import UdpLink
 from rci_driver.errors import ControlError, LinkGap, MotionEnded, NotConnected
 from rci_driver.numeric import latency_percentiles
 from rci_driver.realtime.hold import HeldAnswer
+from rci_driver.realtime.idle_poll import IdlePoll
 from rci_driver.realtime.loop import Controller, LoopConfig, RealtimeLoop
 from rci_driver.realtime.messages import (
     Event,
@@ -319,11 +320,12 @@ class RealtimeProcess:
                  local_address: str = "0.0.0.0", local_port: int = 1337, priority: int = 80,
                  cpu: int | None = None, log_capacity: int = 8192,
                  loop_config: LoopConfig | None = None, preload: tuple[str, ...] = (),
-                 source_port: int | None = None) -> None:
+                 source_port: int | None = None, idle_poll: bool = False) -> None:
         """`preload`: controller factories ("module:Class") whose modules the child imports at
         start, so that building one later (a run or a hand-over) does not import in a cycle.
         `source_port`: the UDP port states must come from (None: the controller's port, 0: any
-        port of the controller's address)."""
+        port of the controller's address). `idle_poll`: from start() to stop(), the CPUs'
+        idle time spent polling (idle_poll.py), so that no wake-up waits for a halted CPU."""
         self.spec = load_spec(model)
         self.packing = wire.JointPacking(self.spec.wire_slots)
         self.status_shm = Snapshot(STATUS_DTYPE)
@@ -338,9 +340,12 @@ class RealtimeProcess:
         self._setpoint = np.zeros((), SETPOINT_DTYPE)
         self._conn = None
         self._proc = None
+        self.idle_poll = IdlePoll() if idle_poll else None
         self.realtime: dict = {}
 
     def start(self, timeout: float = 10.0) -> dict:
+        if self.idle_poll is not None:
+            self.idle_poll.start()
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         names = {"status": self.status_shm.name, "setpoint": self.setpoint_shm.name,
@@ -431,6 +436,8 @@ class RealtimeProcess:
                 self._proc.kill()
                 self._proc.join(1.0)
             self._proc = None
+        if self.idle_poll is not None:
+            self.idle_poll.stop()
 
     def close(self) -> None:
         self.stop()

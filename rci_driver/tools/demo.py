@@ -1,9 +1,12 @@
 """`make run`: the simulated xMatePro7 on a loopback address, the driver node connected to it, and a
 short demonstration that drives it through ROS (services, the MoveJoints action, topics).
 
-    python -m rci_driver.tools.demo [--cycles 2] [--forever] [--no-ros]
+    python -m rci_driver.tools.demo [--cycles 2] [--forever] [--no-ros] [--no-idle-poll]
 
 --no-ros runs the same demonstration through the Python API alone (Robot, move_j, move_l).
+The demo spends the CPUs' idle time polling while it runs (rci_driver.realtime.idle_poll; the node's
+realtime.idle_poll), as a control PC would keep its cores out of deep idle: the simulator and
+the driver share this machine, and a halted vCPU wakes a millisecond late.
 """
 
 from __future__ import annotations
@@ -14,10 +17,12 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 
+from rci_driver.realtime.idle_poll import IdlePoll
 from rci_driver.sim import SimProcess
 
 POSE_A = np.radians([0, 30, 0, 60, 0, 30, 0])
@@ -49,7 +54,7 @@ def demo_python(sim: SimProcess, cycles: int) -> None:
         _say(f"move_l 5 cm up done, TCP z = {robot.read_state().toolTobase_pos_m[2, 3]:.4f} m")
 
 
-def demo_ros(sim: SimProcess, cycles: int, forever: bool, folder: Path) -> int:
+def demo_ros(sim: SimProcess, cycles: int, forever: bool, folder: Path, idle_poll: bool) -> int:
     import rclpy
     from rclpy.action import ActionClient
     from rclpy.node import Node
@@ -60,7 +65,8 @@ def demo_ros(sim: SimProcess, cycles: int, forever: bool, folder: Path) -> int:
     args = [sys.executable, "-m", "rci_driver.node", "--ros-args",
             "-p", f"robot_address:={sim.address}", "-p", f"robot_port:={sim.port}",
             "-p", f"local_address:={sim.client_address}", "-p", f"local_port:={sim.client_port}",
-            "-p", f"robot_model:={sim.model}", "-p", f"recording.folder:={folder}"]
+            "-p", f"robot_model:={sim.model}", "-p", f"recording.folder:={folder}",
+            "-p", f"realtime.idle_poll:={str(idle_poll).lower()}"]
     _say("starting the driver: " + " ".join(args[1:]))
     driver = subprocess.Popen(args)
     rclpy.init()
@@ -132,6 +138,8 @@ def main() -> int:
                     help="the simulator's consecutive missed cycles before bit 19 (default 100: "
                          "virtual machines can stall a guest for ~20 ms, and the demo should "
                          "show the driver, not the host; a real controller's is set on its HMI)")
+    ap.add_argument("--no-idle-poll", action="store_true",
+                    help="let idle CPUs halt (the driver's default; the demo polls them)")
     ap.add_argument("--recordings", default="recordings",
                     help="folder of the driver's session bags (default ./recordings)")
     args = ap.parse_args()
@@ -143,10 +151,11 @@ def main() -> int:
              f"{sim.client_address}:{sim.client_port}")
         try:
             if args.no_ros:
-                demo_python(sim, args.cycles)
+                with IdlePoll() if not args.no_idle_poll else nullcontext():
+                    demo_python(sim, args.cycles)
                 code = 0
             else:
-                code = demo_ros(sim, args.cycles, args.forever, folder)
+                code = demo_ros(sim, args.cycles, args.forever, folder, not args.no_idle_poll)
         except KeyboardInterrupt:
             code = 0
         st = sim.control.status()

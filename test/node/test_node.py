@@ -480,6 +480,49 @@ def test_the_state_publisher_runs_at_its_real_time_priority():
         stop_rig(rig)
 
 
+def _pollers_of(pid: int) -> list[int]:
+    """The idle pollers (rci_driver/realtime/idle_poll.py) among the children of process `pid`."""
+    out = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                args = f.read().split(b"\0")
+        except (OSError, ValueError):
+            continue  # not a process, or it ended meanwhile
+        if ppid == pid and any(a.endswith(b"idle_poll.py") for a in args):
+            out.append(int(entry))
+    return out
+
+
+def test_realtime_idle_poll_polls_every_cpu_while_the_node_runs():
+    """realtime.idle_poll: one SCHED_IDLE poller per CPU the node may run on, from its start to
+    its end, and the node's log says so."""
+    rig = start_rig("xMatePro7", plugins=False, params={
+        "realtime.priority": 0, "realtime.idle_poll": True})
+    try:
+        cpus = os.sched_getaffinity(rig.proc.pid)
+
+        def polling() -> list[int] | None:
+            """The pollers, once each has set its policy and CPU (itself, after it started)."""
+            found = _pollers_of(rig.proc.pid)
+            try:
+                ready = all(os.sched_getscheduler(p) == os.SCHED_IDLE
+                            and len(os.sched_getaffinity(p)) == 1 for p in found)
+            except ProcessLookupError:
+                return None
+            return found if ready and len(found) == len(cpus) else None
+
+        pollers = poll_until(polling, 10.0, f"{len(cpus)} pollers at SCHED_IDLE",
+                             detail=lambda: rig.output()[-2000:])
+        assert {c for p in pollers for c in os.sched_getaffinity(p)} == cpus
+        assert f"idle time polled on CPUs {sorted(cpus)}" in rig.output()
+    finally:
+        stop_rig(rig)
+    assert _pollers_of(rig.proc.pid) == []
+
+
 def test_at_connect_settings_are_applied():
     rig = start_rig("xMatePro7", plugins=False, loss_threshold=200, params={
         "realtime.priority": 70, "at_connect.collision.apply": True,
