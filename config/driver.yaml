@@ -125,10 +125,9 @@ rci_driver:
       idle_poll: false               # spend every CPU's idle time polling (one SCHED_IDLE
                                      # process per CPU, preempted by any other task) instead
                                      # of halting: in a VM a halted vCPU takes 0.3-1.8 ms to
-                                     # wake for the state or the spin's timer. Measured here
-                                     # (2 vCPUs, idle, 30 s): the loop's max response 2.8 ms ->
-                                     # 0.29 ms, missed cycles 33 -> 4. Every core then reads
-                                     # 100 % busy: off by default
+                                     # wake for the state or the spin's timer. Every core then
+                                     # reads 100 % busy, and a host may take a VM's vCPUs away
+                                     # more often (rci_driver/realtime/idle_poll.py: measured)
       cutoff_hz: 100.0               # command low-pass before sending (1000 = off), Hz
       on_controller_error: "stop"    # stop: a faulty controller brings the arm to rest;
                                      # hold: hold that cycle and keep calling it

@@ -5,17 +5,21 @@ idle vCPU executes HLT and the host deschedules it; the interrupt or timer that 
 simulator or an echo then takes 0.3-1.8 ms to reach it (traced with ftrace here). With one poller
 per CPU at SCHED_IDLE the vCPUs never halt: any other task preempts a poller at once (it runs
 only when nothing else wants the CPU, SCHED_IDLE's weight is 3 against a normal task's 1024),
-so it costs nothing but the idle time, and every core reads 100 % busy. Measured on this 2-vCPU
-VM, bench_loop 30 s idle: the loop's max response 2.8 ms -> 0.29 ms, missed cycles 33 -> 4; two
-arms at once: 52 and 28 missed -> 8 and 6. With a busy process per core (--hog) the pollers get
-no time and change nothing. Off by default (`realtime.idle_poll`): a robot PC with deep C-states
-or a laptop on battery is the user's call; on a bare-metal PC the same effect is
-`/dev/cpu_dma_latency` 0 or the kernel's `idle=poll`.
+so it takes nothing but the idle time, and every core reads 100 % busy. What it trades: the host
+now sees a VM that never idles and takes its vCPUs away more often (steal 2-3x that of the same
+benches without it, here). Measured on this 2-vCPU VM, three series of 60 s phases with it
+and three without (the same day): bench_loop's loop answered within 0.31 ms at most in 4 of
+its 6 phases against 1 of 6, the two-arm bench met its targets in 8 of 12 loop phases against
+1 of 12, the node's own misses (a busy process on the other core) about the same. Off by default
+(`realtime.idle_poll`): a robot PC with deep C-states or a laptop on battery is the user's call;
+on bare metal the same effect is `/dev/cpu_dma_latency` held at 0 or the kernel's `idle=poll`.
 
 Processes, not threads: a spinning thread would hold the GIL of the process it lives in. Each
 poller runs this file as a script with `python -S` (no site, nothing of the package imported:
-it starts in milliseconds and holds a few MB), pinned to its CPU, and ends when its parent does
-(PR_SET_PDEATHSIG), so a killed driver leaves no poller behind.
+it starts in milliseconds and holds a few MB), pinned to its CPU, and ends within a few ms of
+CPU time once its parent is gone (it checks its parent between bursts of polling: a death signal,
+PR_SET_PDEATHSIG, would follow the thread that started it, not the process), so a killed driver
+leaves no poller behind.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import signal
 import subprocess
 import sys
 
-_PR_SET_PDEATHSIG = 1
+_BURST = 100_000  # empty loop turns between two checks of the parent (a few ms of CPU)
 
 
 class IdlePoll:
@@ -62,16 +66,12 @@ class IdlePoll:
 
 
 def _poll(cpu: int, parent: int) -> None:
-    import ctypes
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C to the group: the parent ends it
-    ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() != parent:  # the parent ended before the death signal was asked for
-        return
     os.sched_setaffinity(0, {cpu})
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    while True:
-        pass
+    while os.getppid() == parent:  # reparented once the parent is gone
+        for _ in range(_BURST):
+            pass
 
 
 if __name__ == "__main__":

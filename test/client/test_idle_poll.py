@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from helpers import poll_until
@@ -60,6 +61,28 @@ def test_one_sched_idle_poller_per_cpu_always_runnable_and_gone_after_stop():
         poll.stop()
     assert poll.pids == []
     assert all(_gone(pid) for pid in pids)
+
+
+def test_pollers_started_from_a_thread_outlive_it():
+    """They follow the process, not the thread that started them (a death signal would end
+    them with that thread): the thread lives until they poll, then ends."""
+    poll = IdlePoll()
+
+    def starter() -> None:
+        poll.start()
+        for pid, cpu in zip(poll.pids, poll.cpus, strict=True):
+            poll_until(lambda pid=pid, cpu=cpu: _polling(pid, cpu), 10.0,
+                       f"poller {pid} at SCHED_IDLE on CPU {cpu}")
+
+    thread = threading.Thread(target=starter)
+    thread.start()
+    thread.join()
+    try:
+        assert len(poll.pids) == len(poll.cpus)
+        time.sleep(0.2)  # a thread-bound death signal would have ended them by now
+        assert [_stat(pid)[0] for pid in poll.pids] == ["R"] * len(poll.pids)
+    finally:
+        poll.stop()
 
 
 def test_a_poller_gives_way_to_a_normal_task_on_its_cpu():
