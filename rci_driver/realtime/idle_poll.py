@@ -10,7 +10,7 @@ now sees a VM that never idles and takes its vCPUs away more often (steal 2-3x t
 benches without it, here). Measured on this 2-vCPU VM, three series of 60 s phases with it
 and three without (the same day): bench_loop's loop answered within 0.31 ms at most in 4 of
 its 6 phases against 1 of 6, the two-arm bench met its targets in 8 of 12 loop phases against
-1 of 12, the node's own misses (a busy process on the other core) about the same. Off by default
+1 of 12; the node with a busy process beside it missed as often with it as without. Off by default
 (`realtime.idle_poll`): a robot PC with deep C-states or a laptop on battery is the user's call;
 on bare metal the same effect is `/dev/cpu_dma_latency` held at 0 or the kernel's `idle=poll`.
 
