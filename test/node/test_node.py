@@ -517,10 +517,21 @@ def test_realtime_idle_poll_polls_every_cpu_while_the_node_runs():
         pollers = poll_until(polling, 10.0, f"{len(cpus)} pollers at SCHED_IDLE",
                              detail=lambda: rig.output()[-2000:])
         assert {c for p in pollers for c in os.sched_getaffinity(p)} == cpus
-        assert f"idle time polled on CPUs {sorted(cpus)}" in rig.output()
+        said = f"idle time polled on CPUs {sorted(cpus)} (realtime.idle_poll)"
+        # the node logs it once its real-time child is up, after it started the pollers
+        poll_until(lambda: said in rig.output(), 20.0, "the node's log line on the pollers",
+                   detail=lambda: rig.output()[-2000:])
     finally:
         stop_rig(rig)
-    assert _pollers_of(rig.proc.pid) == []
+
+    def ended(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        except OSError:
+            return True
+
+    poll_until(lambda: all(ended(p) for p in pollers), 10.0, f"pollers {pollers} ended")
 
 
 def test_at_connect_settings_are_applied():
