@@ -416,7 +416,7 @@ class RealtimeLoop:
         # A late state is spun for (at once, without the warm-up) up to late_spin past its
         # place, one under the loop's priority (a simulator's physics on this core, maybe what
         # makes it late, goes first); later than that, or lost, it is waited for asleep, at
-        # the loop's own priority.
+        # the loop's own priority from the next receive on.
         if m.spin_lead is not None:
             now = perf()
             spin_until = (m.t_due + m.spin_end - now) * 1e-9
@@ -428,11 +428,13 @@ class RealtimeLoop:
                     spin_after, warm = 0.0, None
                     if late is not None:
                         late.lower()
-        if spin_after is None and late is not None and late.low:
-            late.restore()
         # self._receive(), one call less: this runs every cycle
-        if not self.udp.recv_state(self._state, self.config.state_timeout, spin_after, warm,
-                                   self._polite, spin_until):
+        received = self.udp.recv_state(self._state, self.config.state_timeout, spin_after, warm,
+                                       self._polite, spin_until)
+        # the cycle's work, or a timeout's, at the loop's own priority (in its time)
+        if late is not None and late.low:
+            late.restore()
+        if not received:
             m.waits += 1
             if m.waits >= m.lost_waits and perf() - m.t_state > m.lost_ns:
                 raise NotConnected(f"no RobotState for {self.config.lost_timeout * 1000:.0f} ms "
@@ -445,9 +447,6 @@ class RealtimeLoop:
         t_prev = m.t_state
         m.t_state = perf()
         m.waits = 0
-        # the cycle's work at the loop's own priority (in its time)
-        if late is not None and late.low:
-            late.restore()
         spin_priority = self._spin_priority
         if spin_priority is not None and spin_priority.low:
             spin_priority.restore()

@@ -623,7 +623,8 @@ def test_a_late_state_is_busy_polled_for_up_to_late_spin_then_waited_for_asleep(
 def test_a_late_state_is_spun_for_one_under_the_loops_priority():
     """A loop at real-time priority with a spin slot spins for a late state one under its own
     priority (level with a simulator's physics, which it yields to; under every loop and
-    simulator) and is back at its own for the cycle's work and for a wait asleep."""
+    simulator) and is back at its own for the cycle's work, after a receive that timed out and
+    for a wait asleep."""
     from rci_driver import scheduling as rt
 
     status = rt.make_realtime(40)
@@ -642,9 +643,15 @@ def test_a_late_state_is_spun_for_one_under_the_loops_priority():
 
         link.recv_state = recv_state
         spin, late_spin = 0.00015, 0.0004
+        timeouts: list[int] = []  # the priority the host's hook ran at after each timeout
+
+        def on_cycle(sent: bool) -> None:
+            if not sent:
+                timeouts.append(os.sched_getparam(0).sched_priority)
+
         loop = RealtimeLoop(link, SPEC, LoopConfig(late_budget=10.0, lost_timeout=60.0,
                                                   spin=spin, late_spin=late_spin,
-                                                  state_timeout=0.0002))
+                                                  state_timeout=0.0002), on_cycle=on_cycle)
         with pytest.raises(ScriptEnded):
             loop.run(joint_controller())
         after = os.sched_getparam(0).sched_priority
@@ -664,6 +671,7 @@ def test_a_late_state_is_spun_for_one_under_the_loops_priority():
                 assert prio == 39, (k, now - place, prio)
                 seen["under"] += 1
     assert all(seen.values()), seen
+    assert timeouts and set(timeouts) == {40}, timeouts  # state 20's late receives timed out
 
 
 def test_the_host_sees_each_cycle_and_every_unanswered_state():
