@@ -82,6 +82,16 @@ def poll_until(condition: Callable[[], T], timeout: float, what: str, interval: 
         time.sleep(interval)
 
 
+def process_ended(pid: int) -> bool:
+    """Process `pid` runs no more: gone, or a zombie (its reaper may be slow; in a container
+    PID 1 may never reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+
 def connect_robot(sim, **kw):
     """A Robot (rci_driver.client.robot) connected to the simulator `sim` (a SimProcess): its
     address and port, the client endpoint it streams states to, its model; `kw` overrides."""

@@ -10,7 +10,7 @@ import sys
 import threading
 import time
 
-from helpers import poll_until
+from helpers import poll_until, process_ended
 
 from rci_driver.realtime.idle_poll import IdlePoll
 
@@ -24,11 +24,6 @@ def _stat(pid: int) -> list[str] | None:
             return f.read().rpartition(")")[2].split()
     except (FileNotFoundError, ProcessLookupError):
         return None
-
-
-def _gone(pid: int) -> bool:
-    s = _stat(pid)
-    return s is None or s[0] in ("Z", "X")  # a zombie runs no more (its reaper may be slow)
 
 
 def _cpu_ticks(pid: int) -> int:
@@ -60,7 +55,7 @@ def test_one_sched_idle_poller_per_cpu_always_runnable_and_gone_after_stop():
     finally:
         poll.stop()
     assert poll.pids == []
-    assert all(_gone(pid) for pid in pids)
+    assert all(process_ended(pid) for pid in pids)
 
 
 def test_pollers_started_from_a_thread_outlive_it():
@@ -129,5 +124,5 @@ def test_the_pollers_end_with_a_parent_that_is_killed():
     finally:
         parent.send_signal(signal.SIGKILL)
         parent.wait()
-    poll_until(lambda: all(_gone(pid) for pid in pids), 10.0,
+    poll_until(lambda: all(process_ended(pid) for pid in pids), 10.0,
                f"pollers {pids} ended with their parent")

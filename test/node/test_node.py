@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import poll_until
+from helpers import poll_until, process_ended
 from node_harness import format_param, rig_fixture, start_rig, stop_rig
 
 rclpy = pytest.importorskip("rclpy")
@@ -523,15 +523,7 @@ def test_realtime_idle_poll_polls_every_cpu_while_the_node_runs():
                    detail=lambda: rig.output()[-2000:])
     finally:
         stop_rig(rig)
-
-    def ended(pid: int) -> bool:
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-        except OSError:
-            return True
-
-    poll_until(lambda: all(ended(p) for p in pollers), 10.0, f"pollers {pollers} ended")
+    poll_until(lambda: all(process_ended(p) for p in pollers), 10.0, f"pollers {pollers} ended")
 
 
 def test_at_connect_settings_are_applied():
