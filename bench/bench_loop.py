@@ -16,6 +16,10 @@ echoes, then both rci_driver loops, with the default real-time settings (the spi
 rt.SpinClaim decides which loop may busy-wait; --spin-us 0 turns the spin off in both). The
 last line is the ratio of the p99.9s. --idle-poll: every CPU's idle time polled for the whole
 run, the echo's phases included (rci_driver.realtime.idle_poll, the node's realtime.idle_poll).
+Before and after the run, bench/host_freezes.py spins on every CPU (--freeze-probe s, 0: not)
+for the host's vCPU freezes; the lines before the ratios say how many of each client's missed
+cycles fell at one, and its success without them (shown, not judged: the targets count every
+missed cycle).
 
     .venv/bin/python bench/bench_loop.py --seconds 60 [--hog] [--cpu 1] [--arms 2] [--idle-poll]
 """
@@ -33,6 +37,8 @@ from contextlib import contextmanager, nullcontext
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "test"))
+
+import host_freezes  # noqa: E402
 
 from rci_driver import protocol as wire  # noqa: E402
 from rci_driver.client.robot import Robot  # noqa: E402
@@ -64,7 +70,8 @@ def sim_figures(sim: SimProcess) -> dict:
             "window": s["success_rate"], "missed": c["missed_cycles"],
             "late": c["missed_while_late"], "silent": c["missed_silent"],
             "longest": c["longest_miss_run"], "states": c["states_sent"],
-            "interval": s["timing_us"]["send_interval"]}
+            "interval": s["timing_us"]["send_interval"], "armed": armed,
+            "misses": sim.control.misses()}
 
 
 def recovered(robot: Robot) -> None:
@@ -156,6 +163,8 @@ def pinned():
 
 
 TARGET_RATIO, TARGET_US, TARGET_SUCCESS, TARGET_RUN = 3.0, 200.0, 0.9995, 3
+FREEZE_PROBE_S = 10.0  # --freeze-probe: host_freezes.probe before and after the run
+REPORTED: list[tuple[str, dict]] = []  # (client (load), its simulator figures), as reported
 SIM_ARGS: tuple[str, ...] = ()  # more simulator options (--sim-arg)
 
 
@@ -173,7 +182,8 @@ def meets(resp: np.ndarray, fig: dict, echo_p999: float | None) -> bool:
 
 def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
            echo_p999: float | None, extra: str = "") -> float:
-    """Print one client's figures; returns its p99.9 (µs)."""
+    """Print one client's figures (kept for the host-freeze lines); returns its p99.9 (µs)."""
+    REPORTED.append((f"{name} ({load})", fig))
     p999 = float(np.percentile(resp, 99.9) / 1000) if len(resp) else float("nan")
     ratio = f"  p99.9 {p999 / echo_p999:.1f}x the echo's" if echo_p999 else ""
     print(f"[{load:4}] {name:<23} response {percentiles_us(resp)}{ratio}")
@@ -295,6 +305,9 @@ def main() -> None:
     ap.add_argument("--idle-poll", action="store_true",
                     help="the CPUs' idle time polled for the whole run, echo included "
                          "(rci_driver.realtime.idle_poll)")
+    ap.add_argument("--freeze-probe", type=float, default=FREEZE_PROBE_S,
+                    help="s of bench/host_freezes.py before and after the run, to set the "
+                         "missed cycles beside the host's vCPU freezes (0: none)")
     args = ap.parse_args()
     global SIM_ARGS
     SIM_ARGS = tuple(args.sim_arg)
@@ -309,6 +322,9 @@ def main() -> None:
           f"{', simulator ' + ' '.join(SIM_ARGS) if SIM_ARGS else ''}"
           f"{', idle time polled' if args.idle_poll else ''}")
     ratios, reading = {}, {}
+    before = host_freezes.probe(args.freeze_probe) if args.freeze_probe > 0 else None
+    if before is not None:
+        print(f"host: {before.summary()}")
     with IdlePoll() if args.idle_poll else nullcontext():
         for load in loads:
             h = hog() if load == "hog" else None
@@ -322,6 +338,10 @@ def main() -> None:
                 if h is not None:
                     h.kill()
                     h.wait()
+    if before is not None:
+        for line in host_freezes.report_lines(REPORTED, before,
+                                              host_freezes.probe(args.freeze_probe)):
+            print(line)
     if reading:
         print("ratio p99.9 rci_driver (callback reads the state)/echo: "
               + " ".join(f"{k} {v:.1f}" for k, v in reading.items()))

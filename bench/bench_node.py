@@ -16,7 +16,10 @@ rates, topic latency (header stamp -> DDS reception in the probe) and CPU use of
 process and of its real-time child (from /proc/<pid>/stat), idle and moving; last, the
 issue's node targets one line each (meets / MISSES, and the limit) and
 `ratio p99.9 node/echo: idle|hog X.X`.
-With --hog a busy process competes for the CPUs during both runs.
+With --hog a busy process competes for the CPUs during both runs. Before and after, with no
+other load, bench/host_freezes.py spins on every CPU for the host's vCPU freezes (--freeze-probe
+s; 0: not); the last lines say how many of each run's missed cycles fell at one, and its success
+without them (shown, not judged: the targets count every missed cycle).
 
     .venv/bin/python bench/bench_node.py --seconds 60 [--hog] [--priority 80]
 """
@@ -38,7 +41,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "test"))
 
+import host_freezes  # noqa: E402
 from bench_loop import (  # noqa: E402
+    FREEZE_PROBE_S,
     TARGET_RATIO,
     TARGET_RUN,
     TARGET_SUCCESS,
@@ -97,7 +102,8 @@ def sim_counters(sim: SimProcess) -> dict:
     return {"success": executed / max(1, executed + missed), "missed": missed,
             "late": c["missed_while_late"], "silent": c["missed_silent"],
             "longest": c["longest_miss_run"], "executed": executed,
-            "reflexes": c["reflexes"], "errors": s["errors"]}
+            "reflexes": c["reflexes"], "errors": s["errors"], "armed": executed + missed,
+            "misses": sim.control.misses()}
 
 
 class TopicProbe:
@@ -499,7 +505,11 @@ def main() -> None:
     ap.add_argument("--idle-poll", action="store_true",
                     help="the CPUs' idle time polled for the whole run, echo included "
                          "(rci_driver.realtime.idle_poll, the node's realtime.idle_poll)")
+    ap.add_argument("--freeze-probe", type=float, default=FREEZE_PROBE_S,
+                    help="s of bench/host_freezes.py before and after the run, to set the "
+                         "missed cycles beside the host's vCPU freezes (0: none)")
     args = ap.parse_args()
+    before = host_freezes.probe(args.freeze_probe) if args.freeze_probe > 0 else None
     h = hog() if args.hog else None
     poll = IdlePoll().start() if args.idle_poll else None
     try:
@@ -522,6 +532,11 @@ def main() -> None:
           f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
           f"{s2 - s1:.2f} s during the node's phases")
     report(client, node, args.seconds, args.hog)
+    if before is not None:
+        for line in host_freezes.report_lines(
+                [("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
+                 ("node", node["sim"])], before, host_freezes.probe(args.freeze_probe)):
+            print(line)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import numpy as np
 
 from rci_driver import protocol as wire
 from rci_driver.protocol import DigitalInput, DigitalOutput, SafetyStopState
+from rci_driver.sim.robot import MISS_CAUSES
 
 if TYPE_CHECKING:
     from rci_driver.sim.server import SimServer
@@ -268,12 +269,19 @@ class ControlHandler:
         self.server.send_raw(data)
         return len(data)
 
+    def op_misses(self) -> list:
+        """The newest missed cycles (up to robot.MISS_LOG) as [time.monotonic() of the cycle's
+        wake-up, cause (a MISS_CAUSES name)], oldest first: the counters say how many, this says
+        when, to set beside what else the machine did then."""
+        return [[t, MISS_CAUSES[c]] for t, c in self.server.robot.miss_log]
+
     def op_reset_counters(self) -> None:
         self.server.requests.clear()
         self.server.udp.raw_sent = 0
         r = self.server.robot
         for k in r.counters:
             r.counters[k] = 0
+        r.miss_log.clear()
         for name in ("state", "command", "hiccups"):
             stats = getattr(self.server.faults, name).stats
             for k in stats:
@@ -348,6 +356,10 @@ class SimControl:
 
     def status(self) -> dict:
         return self.request("status")
+
+    def misses(self) -> list[tuple[float, str]]:
+        """(time.monotonic() of the missed cycle's wake-up, cause) of the newest missed cycles."""
+        return [(t, cause) for t, cause in self.request("misses")]
 
     def set_external_force(self, wrench) -> list:
         return self.request("set_external_force", wrench=_list(wrench))

@@ -12,6 +12,7 @@ tunable in SimOptions.
 from __future__ import annotations
 
 import sys
+from collections import deque
 
 import numpy as np
 
@@ -54,6 +55,9 @@ COUNTERS = (
     "stale_at_start", "resends_executed", "superseded",
     *MISS_CAUSES,
 )
+# the newest missed cycles kept with their time (sim control `misses`): enough for a minute of a
+# client that misses one cycle in a hundred
+MISS_LOG = 1000
 DI_COUNT = len(wire.DigitalInput)
 DO_COUNT = len(wire.DigitalOutput)
 
@@ -94,6 +98,10 @@ class SimRobot:
         self.message_id = 0  # id of the state being prepared / just sent
         self.hold_id = False  # set by the server while a state hiccup keeps the state back
         self.woke_late = 0  # set by the server: the last two wake-ups' lateness, bit 0 this one
+        self.wake = 0.0  # set by the server: this cycle's wake-up (time.monotonic())
+        # (wake, index in MISS_CAUSES) of the newest missed cycles: when they fell, to set beside
+        # what else happened on the machine then (bench/host_freezes.py)
+        self.miss_log: deque[tuple[float, int]] = deque(maxlen=MISS_LOG)
         self.report = StateReport(self)
         self.state = self.report.state
         self._reset_settings()
@@ -190,13 +198,9 @@ class SimRobot:
         self.report.fill(self)
 
     def _count_miss(self, arrived: int) -> None:
-        c = self.counters
-        if self.woke_late:
-            c["missed_while_late"] += 1
-        elif arrived == 0:
-            c["missed_silent"] += 1
-        else:
-            c["missed_unusable"] += 1
+        cause = 0 if self.woke_late else 1 if arrived == 0 else 2
+        self.counters[MISS_CAUSES[cause]] += 1
+        self.miss_log.append((self.wake, cause))
 
     # -- motions ---------------------------------------------------------------------------------
 

@@ -193,6 +193,7 @@ class SimServer:
                 if self.reboot_until and wake >= self.reboot_until:
                     self._finish_reboot()
                 robot.woke_late = ((robot.woke_late << 1) | (wake - deadline > _LATE)) & 3
+                robot.wake = wake
                 robot.tick()
                 end = time.monotonic()
                 compute.add(end - wake)

@@ -626,17 +626,32 @@ def test_missed_cycles_whose_commands_could_not_run_are_told_from_silent_ones():
                 drive(client, "joint", lambda t: q0, 50)
                 cmd = wire.new_command()
                 client.packing.pack(cmd["q_c"], q0)
+                t0 = time.monotonic()
                 for _ in range(200):
                     s = client.recv_state(0.5)
                     if s["errors"].any():
                         break
                     cmd["message_id"] = int(s["message_id"]) - 5
                     client.send_command(cmd)
+                t1 = time.monotonic()
                 assert error_bits(s) == [B.INSTABILITY]
                 c = status_once(sim, lambda st: not st["moving"], "the reflex")["counters"]
                 assert c["missed_unusable"] + c["missed_while_late"] >= 21, c
                 assert c["stale_commands"] >= 21, c
                 assert c["missed_cycles"] == sum(c[k] for k in MISS_CAUSES), c
+                # and when: one entry per missed cycle, on this machine's monotonic clock, each
+                # a cycle's wake-up (1 ms apart; a late one's followers sooner) within the stale
+                # answers
+                misses = sim.control.misses()
+                assert len(misses) == c["missed_cycles"], (misses, c)
+                times = [t for t, _ in misses]
+                assert t0 < times[0] and times[-1] < t1, (t0, times, t1)
+                assert all(a < b < a + 0.1 for a, b in zip(times, times[1:])), times
+                assert {cause for _, cause in misses} <= {"missed_unusable", "missed_while_late"}
+                assert sum(cause == "missed_unusable" for _, cause in misses) \
+                    == c["missed_unusable"], (misses, c)
+                sim.control.reset_counters()
+                assert sim.control.misses() == []
             finally:
                 client.close()
 
