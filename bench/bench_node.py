@@ -3,8 +3,9 @@
 0. the baseline of the same run: a bare echo client (bench_loop's) for min(N, 30) s;
 1. client alone: Robot + control.move_j back and forth for N s (no ROS in the process);
 2. the node (python -m rci_driver.node) with joint_states and robot_state at 1 kHz and
-   recording on, a probe process (topic_probe.py) subscribing to both: idle for N/4 s (5 s at
-   least), then MoveJoints goals back and forth for N s;
+   recording on, a probe process (topic_probe.py) subscribing to both (once its readers have
+   matched and caught up: TopicProbe.settle): idle for N/4 s (5 s at least), then MoveJoints
+   goals back and forth for N s;
 3. overload, on purpose: every state topic at 1 kHz (joint_states, robot_state, wrench,
    wrench_fc, tcp_pose: more than the node can publish) for N/4 s, idle: the publisher must
    publish the newest states and count what it skipped, the latency must stay bounded.
@@ -137,6 +138,23 @@ class TopicProbe:
     def clear(self) -> None:
         self.proc.stdin.write("clear\n")
 
+    def settle(self, rate: float, timeout: float = 20.0, window: float = 0.5,
+               limit: float = 0.05) -> float | None:
+        """Wait until every topic arrives at half `rate` at least, each within `limit` s of its
+        stamp, over one `window`: the probe's readers matched and caught up (a reliable reader
+        that matches late is sent the writer's history at once, samples as old as the wait for
+        discovery: the probe's start, not the node's latency). Returns the s it took (None: not
+        within `timeout`; the phases then run anyway and show it)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            self.clear()
+            time.sleep(window)
+            got = self.collect()
+            if all(len(g["received"]) >= rate * window / 2 and g["received"].max() < limit
+                   for g in got.values()):
+                return time.monotonic() - t0
+        return None
+
     def collect(self) -> dict[str, dict[str, np.ndarray]]:
         """name -> {"received": DDS reception - stamp, "taken": taken here - stamp, "sent": the
         node's DDS write - stamp} (s)."""
@@ -149,7 +167,8 @@ class TopicProbe:
                 stamp = z[f"t{i}_stamp"]
                 out[name] = {"received": z[f"t{i}_received"] - stamp,
                              "taken": z[f"t{i}_taken"] - stamp,
-                             "sent": z[f"t{i}_source"] - stamp}
+                             "sent": z[f"t{i}_source"] - stamp,
+                             "at": stamp - stamp[0] if len(stamp) else stamp}
         return out
 
     def close(self) -> None:
@@ -170,6 +189,8 @@ def topic_figures(got: dict, seconds: float) -> dict:
         out["latency_" + name] = got[name]["received"]
         out["taken_" + name] = got[name]["taken"]
         out["sent_" + name] = got[name]["sent"]
+        lat = got[name]["received"]
+        out["worst_at_" + name] = float(got[name]["at"][lat.argmax()]) if len(lat) else None
     return out
 
 
@@ -272,6 +293,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         ls = rig.record(LinkStatistics, "link_statistics")
         diag = rig.record(DiagnosticArray, "diagnostics")
         diag.wait(timeout=10.0)
+        settled = probe.settle(rates.get("joint_states_rate", 100.0))
         rig.sim.control.reset(motors_on=True)
         # idle: states published at 1 kHz, no motion
         time.sleep(1.0)
@@ -339,6 +361,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
         over = {"node_cpu": (cpu_seconds(pid) - c0) / over_t, "child_cpu": float("nan"),
                 **topic_figures(got, over_t), "published": rate(d0, published(diag))}
         return {"idle": idle, "moving": moving, "moves": moves, "failures": failures,
+                "probe_settled": settled,
                 "link": stats, "sim": sim, "overload": over, "moving_wall": (wall0, wall1)}
     finally:
         if probe is not None:
@@ -478,14 +501,20 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
               f"{d['child_cpu'] * 100:5.1f} % of one core"
               + (f" (node over single seconds {spread[0] * 100:.0f}-{spread[1] * 100:.0f} %)"
                  if spread else ""))
+    settled = node.get("probe_settled")
     print("latency: header stamp (the loop's receipt of the state) -> DDS reception in the probe "
-          "process; [sent: -> the node's DDS write; taken: -> the probe's take]")
+          "process; [sent: -> the node's DDS write; taken: -> the probe's take; worst: s into "
+          "the phase]; the probe's readers settled "
+          + (f"in {settled:.1f} s, before the idle phase" if settled is not None
+             else "NOT within 20 s (its start may be in the idle phase)"))
     for phase, what in (("idle", "idle"), ("moving", "moving"),
                         ("overload", "overload: all 5 topics at 1 kHz")):
         d = node[phase]
         for name, topic in (("js", "joint_states"), ("rs", "robot_state")):
+            worst = d.get("worst_at_" + name)
             print(f"latency {topic:<13} {_lat(d['latency_' + name])}   ({what})  [sent: p99 "
-                  f"{_p(d['sent_' + name], 99)}, taken: p99 {_p(d['taken_' + name], 99)}]")
+                  f"{_p(d['sent_' + name], 99)}, taken: p99 {_p(d['taken_' + name], 99)}"
+                  + (f", worst at {worst:.2f} s" if worst is not None else "") + "]")
     print()
     for line in verdicts(echo, node_p999, node, hogged):
         print(line)
@@ -532,10 +561,10 @@ def main() -> None:
           f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
           f"{s2 - s1:.2f} s during the node's phases")
     report(client, node, args.seconds, args.hog)
+    runs = [("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
+            ("node", node["sim"])]
     if before is not None:
-        for line in host_freezes.report_lines(
-                [("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
-                 ("node", node["sim"])], before, host_freezes.probe(args.freeze_probe)):
+        for line in host_freezes.report_lines(runs, before, host_freezes.probe(args.freeze_probe)):
             print(line)
 
 

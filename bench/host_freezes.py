@@ -6,18 +6,23 @@ loop. A gap over GAP_US in which its own wait on the guest's run queue (/proc/se
 grew by less than half the gap was not the guest's scheduling: the vCPU itself did not run (the
 hypervisor's; /proc/stat counts it as steal). What it found here (session 25, idle machine, 30 s
 on both CPUs): 21 freezes over 300 µs, every one 1.19-1.22 ms long, each on one CPU (9 and 12),
-all at the same place of a 100 ms grid (76.9-77.0 ms, drifting by about 0.1 ms a minute against
-this machine's clock), in 21 of its 300 slots; everything else the spinners saw under 300 µs. A
+all at the same place of a 100 ms grid (76.9-77.0 ms, drifting by about 0.35 ms a minute against
+this machine's clock), in 21 of its 300 slots; everything else the spinners saw under 300 µs.
+Longer ones (2.2-11 ms) end where those end; a busy host adds others off the grid. A
 client whose CPU freezes for 1.2 ms while a state waits for its answer misses that cycle, and so
 does the simulator when its own CPU freezes at its tick; the echo baseline as much as the loop.
 Whether a freeze costs a cycle depends on where the simulator's 1 ms ticks fall against the
-freeze (one run's ticks keep their place: it varies from run to run, not within one).
+freeze (one run's ticks keep their place: it varies from run to run, not within one). Three
+series of every bench (session 25): 217 of the node's 227 missed cycles fell at a slot, 298 of
+the echo baselines' 477, where 4 % would by chance.
 
 `probe()` measures; `at_freezes()` counts the missed cycles (the simulator's `misses` log, on the
-same monotonic clock) that fell within WINDOW of a slot of the grid, the grid's place taken from
-a probe before and one after the run and drifting linearly in between.
+same monotonic clock) that fell within WINDOW_S of a slot's end, the grid's place taken from a
+probe before and one after the run and drifting linearly in between; each bench prints its
+probes and logs as one data line, which `--reanalyze` reads back.
 
     .venv/bin/python bench/host_freezes.py [--seconds 30]
+    .venv/bin/python bench/host_freezes.py --reanalyze <a bench's output>
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 GAP_US = 300.0  # a clock gap this long is a stall (the guest's or the host's)
 FREEZE_US = 1000.0  # a host stall this long costs a 1 ms cycle
@@ -79,7 +84,8 @@ class Probe:
     def grid_phase(self) -> float | None:
         """Where the freezes end in the GRID_S grid (s, 0..GRID_S), when they keep one place:
         the ends (a 2.2 ms freeze starts a ms before a 1.2 ms one and ends with it) of at least
-        three over FREEZE_US within GRID_AGREE_S of each other, their circular mean; else None."""
+        three over FREEZE_US and a third of them, or of four, within GRID_AGREE_S of each other
+        (a busy host adds freezes off the grid), their circular mean; else None."""
         ends = [(t + d) % GRID_S for _, t, d in self.long()]
 
         def apart(a: float, b: float) -> float:
@@ -90,8 +96,8 @@ class Probe:
             group = [x for x in ends if apart(x, e) <= GRID_AGREE_S]
             if len(group) > len(best):
                 best = group
-        if len(best) < 3 or len(best) < len(ends) / 2:
-            return None
+        if len(best) < 3 or (len(best) < len(ends) / 3 and len(best) < 4):
+            return None  # (four random ones within 0.6 ms of 100: under 1 % for 23 of them)
         mean = sum(cmath.exp(2j * math.pi * x / GRID_S) for x in best)
         return (cmath.phase(mean) / (2 * math.pi) % 1.0) * GRID_S
 
@@ -158,9 +164,14 @@ def chance() -> float:
     return (WINDOW_S[1] - WINDOW_S[0]) / GRID_S
 
 
-def report_lines(runs: list[tuple[str, dict]], before: Probe, after: Probe) -> list[str]:
+DATA = "host freeze data: "  # the line that carries the probes and the logs (--reanalyze)
+
+
+def report_lines(runs: list[tuple[str, dict]], before: Probe, after: Probe,
+                 data: bool = True) -> list[str]:
     """A line per run ({"misses": the simulator's log, "missed", "armed": cycles counted}): how
-    many of its missed cycles fell at a freeze, and its success without them."""
+    many of its missed cycles fell at a freeze, and its success without them; last (`data`)
+    the probes and the logs as one JSON line, to analyse again (--reanalyze)."""
     lines = [f"host before: {before.summary()}", f"host after:  {after.summary()}"]
     window = f"{WINDOW_S[0] * 1e3:+.1f}..{WINDOW_S[1] * 1e3:+.1f} ms"
     for name, fig in runs:
@@ -175,13 +186,35 @@ def report_lines(runs: list[tuple[str, dict]], before: Probe, after: Probe) -> l
                      f"({logged} logged) fell within {window} of a freeze slot's end ("
                      f"{chance() * 100:.0f} % would by chance); the other {rest}: success "
                      f"{(1 - rest / armed) * 100:.3f} %")
+    if data:
+        keep = ("misses", "missed", "armed")
+        lines.append(DATA + json.dumps({
+            "probes": [asdict(before), asdict(after)],
+            "runs": [[name, {k: fig[k] for k in keep}] for name, fig in runs]}))
     return lines
+
+
+def reanalyze(path: str) -> None:
+    """Print the freeze lines again from a bench's output (its DATA lines)."""
+    with open(path) as f:
+        for line in f:
+            if line.startswith(DATA):
+                d = json.loads(line[len(DATA):])
+                before, after = (Probe(**{**p, "freezes": [tuple(x) for x in p["freezes"]],
+                                          "cpus": tuple(p["cpus"])}) for p in d["probes"])
+                for out in report_lines([(n, r) for n, r in d["runs"]], before, after, False):
+                    print(out)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--reanalyze", metavar="OUTPUT",
+                    help="a bench's output: print its freeze lines again from its data line")
     args = ap.parse_args()
+    if args.reanalyze:
+        reanalyze(args.reanalyze)
+        return
     p = probe(args.seconds)
     print(f"host: {p.summary()}")
     for c, t, s in p.freezes:
