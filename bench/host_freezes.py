@@ -35,6 +35,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 GAP_US = 300.0  # a clock gap this long is a stall (the guest's or the host's)
@@ -136,25 +137,33 @@ def probe(seconds: float = 10.0, cpus: tuple[int, ...] | None = None) -> Probe:
     return p
 
 
-def phase_at(before: Probe, after: Probe, t: float) -> float | None:
-    """The grid's place at time t: the two probes' places, the drift between them linear."""
+def _grid(before: Probe, after: Probe) -> Callable[[float], float] | None:
+    """The grid's place as a function of time: the two probes' places (each found once), the
+    drift between them linear; None when neither found one."""
     a, b = before.grid_phase(), after.grid_phase()
     if a is None or b is None:
-        return a if b is None else b
+        one = a if b is None else b
+        return None if one is None else lambda t: one
     ta, tb = (before.start + before.end) / 2, (after.start + after.end) / 2
     drift = (b - a + GRID_S / 2) % GRID_S - GRID_S / 2  # the short way round
-    f = 0.0 if tb == ta else (t - ta) / (tb - ta)
-    return (a + f * drift) % GRID_S
+    return lambda t: (a + (0.0 if tb == ta else (t - ta) / (tb - ta)) * drift) % GRID_S
+
+
+def phase_at(before: Probe, after: Probe, t: float) -> float | None:
+    """The grid's place at time t (None: no grid)."""
+    grid = _grid(before, after)
+    return None if grid is None else grid(t)
 
 
 def at_freezes(misses: list, before: Probe, after: Probe) -> tuple[int, int] | None:
     """(missed cycles within WINDOW_S of a slot's end in the freeze grid, all missed cycles), or
     None without a grid. By chance (WINDOW_S[1] - WINDOW_S[0]) / GRID_S of them would be."""
-    if before.grid_phase() is None and after.grid_phase() is None:
+    grid = _grid(before, after)
+    if grid is None:
         return None
     near = 0
     for t, _cause in misses:
-        ph = phase_at(before, after, t)
+        ph = grid(t)
         d = (t - ph + GRID_S / 2) % GRID_S - GRID_S / 2  # from the nearest slot
         near += WINDOW_S[0] <= d <= WINDOW_S[1]
     return near, len(misses)
