@@ -63,15 +63,17 @@ def percentiles_us(ns: np.ndarray) -> str:
 
 
 def sim_figures(sim: SimProcess) -> dict:
+    """What the simulator counted since its counters were reset (every bench's one reading):
+    success over the armed cycles, the misses by cause and when they fell, the stream."""
     s = sim.control.status()
     c = s["counters"]
-    armed = c["missed_cycles"] + c["commands_executed"]
-    return {"success": 1.0 - c["missed_cycles"] / armed if armed else 0.0,
-            "window": s["success_rate"], "missed": c["missed_cycles"],
-            "late": c["missed_while_late"], "silent": c["missed_silent"],
-            "longest": c["longest_miss_run"], "states": c["states_sent"],
-            "interval": s["timing_us"]["send_interval"], "armed": armed,
-            "misses": sim.control.misses()}
+    executed, missed = c["commands_executed"], c["missed_cycles"]
+    armed = executed + missed
+    return {"success": executed / armed if armed else 0.0, "window": s["success_rate"],
+            "missed": missed, "late": c["missed_while_late"], "silent": c["missed_silent"],
+            "longest": c["longest_miss_run"], "executed": executed, "armed": armed,
+            "reflexes": c["reflexes"], "errors": s["errors"], "states": c["states_sent"],
+            "interval": s["timing_us"]["send_interval"], "misses": sim.control.misses()}
 
 
 def recovered(robot: Robot) -> None:

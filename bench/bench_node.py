@@ -52,6 +52,7 @@ from bench_loop import (  # noqa: E402
     hog,
     percentiles_us,
     run_baseline,
+    sim_figures,
     target_checks,
 )
 from helpers import ros_env  # noqa: E402
@@ -94,17 +95,6 @@ def realtime_child(pid: int) -> int | None:
         if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
             return c
     return None
-
-
-def sim_counters(sim: SimProcess) -> dict:
-    s = sim.control.status()
-    c = s["counters"]
-    executed, missed = c["commands_executed"], c["missed_cycles"]
-    return {"success": executed / max(1, executed + missed), "missed": missed,
-            "late": c["missed_while_late"], "silent": c["missed_silent"],
-            "longest": c["longest_miss_run"], "executed": executed,
-            "reflexes": c["reflexes"], "errors": s["errors"], "armed": executed + missed,
-            "misses": sim.control.misses()}
 
 
 class TopicProbe:
@@ -246,7 +236,7 @@ def run_client(model: str, seconds: float, priority: int, spin_us: float | None 
             robot.set_motor_power(True)
             # the baseline of the same run: a bare echo on the same simulator
             echo = run_baseline(robot, min(seconds, ECHO_SECONDS), priority)
-            echo_sim = sim_counters(sim)  # its misses: what the host alone costs in this run
+            echo_sim = sim_figures(sim)  # its misses: what the host alone costs in this run
             qa, qb = goals(robot.read_state().q.copy())
             sim.control.reset_counters()
             responses, moves = [], 0
@@ -258,7 +248,7 @@ def run_client(model: str, seconds: float, priority: int, spin_us: float | None 
                 responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
                 moves += 1
             return {"responses": np.concatenate(responses), "moves": moves,
-                    "sim": sim_counters(sim), "echo": echo, "echo_sim": echo_sim}
+                    "sim": sim_figures(sim), "echo": echo, "echo_sim": echo_sim}
         finally:
             robot.close()
 
@@ -349,7 +339,7 @@ def run_node(model: str, seconds: float, priority: int, recording=None,
                   "published": rate(d0, published(diag)), "recorder": (r0, recorder_status(diag))}
         stats = list(ls.messages)
         client.destroy()
-        sim = sim_counters(rig.sim)
+        sim = sim_figures(rig.sim)
         # overload: every state topic at 1 kHz, more than the node can publish
         rig.set_params(wrench_rate=1000.0, tcp_pose_rate=1000.0)
         time.sleep(1.0)

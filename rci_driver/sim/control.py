@@ -247,6 +247,15 @@ class ControlHandler:
         self.server.faults.pause_until = time.monotonic() + s
         return s
 
+    def op_stall(self, ms) -> float:
+        """Stop the simulator's loop for `ms` now, after this cycle's send, as a host that stops
+        its CPU does (a vCPU freeze): what the clock then does with the cycles it lost."""
+        s = float(ms) * 1e-3
+        if not 0.0 < s <= 0.1:
+            raise ValueError(f"ms {ms!r} must be within 0..100 (not 0)")
+        time.sleep(s)
+        return s * 1e3
+
     def op_drop_tcp(self) -> bool:
         return self.server.drop_tcp()
 
@@ -405,6 +414,9 @@ class SimControl:
 
     def pause_stream(self, seconds: float) -> float:
         return self.request("pause_stream", seconds=seconds)
+
+    def stall(self, ms: float) -> float:
+        return self.request("stall", ms=ms)
 
     def drop_tcp(self) -> bool:
         return self.request("drop_tcp")
