@@ -73,6 +73,7 @@ def sim_figures(sim: SimProcess) -> dict:
             "missed": missed, "late": c["missed_while_late"], "silent": c["missed_silent"],
             "longest": c["longest_miss_run"], "executed": executed, "armed": armed,
             "reflexes": c["reflexes"], "errors": s["errors"], "states": c["states_sent"],
+            "excused": c["excused_late_states"],
             "interval": s["timing_us"]["send_interval"], "misses": sim.control.misses()}
 
 
@@ -194,8 +195,8 @@ def report(load: str, name: str, resp: np.ndarray, fig: dict, stolen: float,
           f"{fig['missed']} ({fig['late']} while the simulator woke late, {fig['silent']} with "
           f"no command arrived in time)  longest miss run "
           f"{fig['longest']}  states "
-          f"{fig['states']}  -> {'meets' if meets(resp, fig, echo_p999) else 'MISSES'} "
-          f"targets{extra}")
+          f"{fig['states']}  excused {fig['excused']}  "
+          f"-> {'meets' if meets(resp, fig, echo_p999) else 'MISSES'} targets{extra}")
     print(f"       {'':<23} host steal during the run {stolen:.2f} s, load average "
           f"{os.getloadavg()[0]:.2f}")
     return p999

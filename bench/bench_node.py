@@ -474,7 +474,7 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
         print(f"sim, {name:<13} success {d['success']:.5f}  missed cycles {d['missed']} "
               f"({d['late']} while the simulator woke late, {d['silent']} with no command "
               f"arrived in time)  longest miss run {d['longest']}  executed {d['executed']}  "
-              f"reflexes {d['reflexes']} {d['errors'] or ''}")
+              f"excused {d['excused']}  reflexes {d['reflexes']} {d['errors'] or ''}")
     if node["failures"]:
         print(f"node: {len(node['failures'])} failed goals, first: {node['failures'][0]}")
     print("\n=== topics (bench/topic_probe.py subscribing raw in its own process) ===")

@@ -248,12 +248,12 @@ class ControlHandler:
         return s
 
     def op_stall(self, ms) -> float:
-        """Stop the simulator's loop for `ms` now, after this cycle's send, as a host that stops
-        its CPU does (a vCPU freeze): what the clock then does with the cycles it lost."""
+        """Stop the simulator's loop for `ms` at its next wake-up, before it drains and sends,
+        as a host that stops its CPU then does (a vCPU freeze): the state goes out that late."""
         s = float(ms) * 1e-3
         if not 0.0 < s <= 0.1:
             raise ValueError(f"ms {ms!r} must be within 0..100 (not 0)")
-        time.sleep(s)
+        self.server.stall = s
         return s * 1e3
 
     def op_drop_tcp(self) -> bool:

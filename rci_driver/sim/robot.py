@@ -54,6 +54,9 @@ COUNTERS = (
     # arrival in the same cycle
     "stale_at_start", "resends_executed", "superseded",
     *MISS_CAUSES,
+    # cycles with no command after a state the simulator itself sent late (its answer had less
+    # than a period less 0.5 ms): not missed, as they would not be on a controller never late
+    "excused_late_states",
 )
 # the newest missed cycles kept with their time (sim control `misses`): enough for a minute of a
 # client that misses one cycle in a hundred
@@ -99,6 +102,9 @@ class SimRobot:
         self.hold_id = False  # set by the server while a state hiccup keeps the state back
         self.woke_late = 0  # set by the server: the last two wake-ups' lateness, bit 0 this one
         self.wake = 0.0  # set by the server: this cycle's wake-up (time.monotonic())
+        # set by the server: the state this cycle's commands answer went out too late to leave
+        # its answer a period (less 0.5 ms) before this cycle's deadline
+        self.short_window = False
         # (wake, index in MISS_CAUSES) of the newest missed cycles: when they fell, to set beside
         # what else happened on the machine then (bench/host_freezes.py)
         self.miss_log: deque[tuple[float, int]] = deque(maxlen=MISS_LOG)
@@ -163,11 +169,16 @@ class SimRobot:
             if self.moving:
                 if not answered:
                     self.executor.coast(self.ctrl)
-                v = self.loss.account(answered, self.cycle)
-                if not answered and self.loss.armed:
-                    self._count_miss(inbox.arrived)
-                if v is not None:
-                    self.reflex(v)
+                if not answered and self.short_window and self.loss.armed:
+                    # a controller that is never late would have given the client its period:
+                    # not a miss (nor a sample of the success rate, nor a step of a miss run)
+                    self.counters["excused_late_states"] += 1
+                else:
+                    v = self.loss.account(answered, self.cycle)
+                    if not answered and self.loss.armed:
+                        self._count_miss(inbox.arrived)
+                    if v is not None:
+                        self.reflex(v)
         inbox.next_cycle()
         ph = self.physics
         if self.moving or self.dragging:

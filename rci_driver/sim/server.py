@@ -5,10 +5,7 @@ for up to the 5 ms switch interval just when the cycle must wake. Polling every 
 cycle (one poll(0) system call) keeps the send instant free of contention, needs no locks, and
 still answers a TCP request within a millisecond.
 
-Each cycle, at an absolute deadline (the last one + 1 ms; after a state that went out more than
-0.5 ms late, that state's send + 1 ms: a controller that is never late gives each state its whole
-period, and a deadline kept to the nominal clock may already have passed when the late state
-left, so that no answer to it could count):
+Each cycle, at an absolute deadline (monotonic start + k ms):
   1. drain the UDP socket: each datagram is offered to the robot, which keeps the best command;
   2. send the state prepared last cycle (through the fault injector, if any fault is set);
   3. serve TCP requests and control-interface lines;
@@ -23,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import math
 import os
 import signal
 import sys
@@ -39,8 +37,7 @@ from rci_driver.sim.tcp import CommandChannel, ControlChannel
 from rci_driver.sim.udp import UdpPort
 
 _GC_EVERY = 1000  # cycles between young-generation collections (done only with slack left)
-_LATE = 0.0005  # s: a wake-up this late moves the cycle's deadline past a prompt client's answer;
-# a state sent this late starts the next period from when it went out
+_LATE = 0.0005  # s: a wake-up this late moves the cycle's deadline past a prompt client's answer
 _GC_SLACK = 0.0004  # s of the cycle that must remain to collect
 _PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) still lives
 
@@ -61,6 +58,7 @@ class SimServer:
         self.faults = Faults(options.seed)
         self.running = False
         self.reboot_until = 0.0
+        self.stall = 0.0  # s: control request 'stall', spent at the next wake-up
         self.realtime = "not started"
         self._tick_params: tuple[os.sched_param, os.sched_param] | None = None  # (tick, send)
         self.gc_max_us = 0.0
@@ -173,9 +171,13 @@ class SimServer:
         tick_param, send_param = self._tick_params or (None, None)
         set_param = os.sched_setparam
         deadline = time.monotonic() + period
+        prev_sent, window = deadline - period, period - _LATE
         try:
             while self.running:
                 self._wait_until(deadline)
+                if self.stall:  # before the send, as a freeze of this CPU at its tick
+                    time.sleep(self.stall)
+                    self.stall = 0.0
                 wake = time.monotonic()
                 # Commands first, then the new state: an answer to the state about to go out can
                 # then never arrive within this cycle's drain and crowd out the answer to the
@@ -183,11 +185,15 @@ class SimServer:
                 events = poll.poll(0)
                 if command_faults.active or any(fd == udp_fd for fd, _ in events):
                     udp.drain(wake, deadline)
+                # the state the commands of this cycle answered went out at prev_sent: when
+                # that was too late to leave its answer a period (less _LATE) before this
+                # cycle's deadline, a cycle with no command is the simulator's, not the client's
+                robot.short_window = deadline - prev_sent < window
                 sent = udp.send_state(wake)
-                sent_at = time.monotonic()
                 robot.hold_id = not sent
                 if sent:
                     robot.mark_sent()
+                    prev_sent = time.monotonic()
                 if lowered:  # the rest of the cycle below the clients' loops
                     set_param(0, tick_param)
                 for fd, ev in events:
@@ -202,14 +208,10 @@ class SimServer:
                 end = time.monotonic()
                 compute.add(end - wake)
                 latency.add(wake - deadline)
-                if sent_at - deadline > _LATE:
-                    # the controller simulated here is never late: its next deadline is one
-                    # period after this late state went out, not the nominal one, which may have
-                    # passed before the state left (so no answer to it could be in time)
-                    deadline = sent_at
                 deadline += period
-                if end > deadline + period:  # more than a cycle behind: sent next, then again
-                    robot.counters["overruns"] += 1  # one period on, as any late state
+                if end > deadline + period:  # more than a cycle behind: skip, don't burst
+                    robot.counters["overruns"] += 1
+                    deadline += math.ceil((end - deadline) / period) * period
                 if robot.cycle % _PARENT_EVERY == 0 and o.parent_pid is not None:
                     if os.getppid() != o.parent_pid:
                         print("rci_driver.sim: parent process gone; exiting", file=sys.stderr)

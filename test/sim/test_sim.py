@@ -107,53 +107,6 @@ def test_stream_rate_and_ids(client):
     assert 0.95 <= elapsed < 10.0, elapsed
 
 
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
-
-
-def queued_state_stamps(client: RawClient) -> np.ndarray:
-    """The kernel's arrival times (SO_TIMESTAMPNS, on loopback the simulator's send) of the
-    states queued on the client's socket, oldest first: the test's own scheduling blurs nothing."""
-    sock, stamps = client.udp, []
-    expected = (client.sim.address, client.sim.port)
-    sock.setblocking(False)
-    try:
-        while True:
-            _, anc, _, addr = sock.recvmsg(4096, 64)
-            for level, kind, data in anc:
-                if addr == expected and level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
-                    sec, ns = struct.unpack("@qq", data[:16])
-                    stamps.append(sec + ns * 1e-9)
-    except BlockingIOError:
-        pass
-    finally:
-        sock.setblocking(True)
-    return np.array(stamps)
-
-
-def test_a_state_sent_late_still_gets_its_whole_period(client, sim):
-    """The controller simulated is never late: each state gets a whole period for its answer.
-    When the simulator's loop was stopped (control `stall`, as a vCPU freeze stops it) the state
-    it sends on resuming is late, and the next one goes out a period after it. (Kept to the
-    nominal clock, it would follow 0.1-0.4 ms after a 1.6 ms stall: the deadline its answer was
-    judged by had passed before the late state left.) Every interval after one of 1.6 ms or
-    more, between the kernel's arrival times of the states, is at least a period."""
-    if not hasattr(socket, "CMSG_SPACE"):
-        pytest.skip("no kernel receive time stamps here")
-    client.udp.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    client.recv_state()
-    client.flush()
-    for ms in (1.6, 3.0, 1.6, 1.2):
-        assert sim.control.stall(ms) == pytest.approx(ms)
-        time.sleep(0.02)
-    gaps = np.diff(queued_state_stamps(client))
-    assert len(gaps) > 50, len(gaps)  # the queue held the whole exchange
-    after_late = gaps[1:][gaps[:-1] >= 1.6e-3]
-    assert len(after_late) >= 3, np.round(gaps[gaps > 1.2e-3] * 1e3, 2)  # the stalls were seen
-    assert after_late.min() >= 0.999e-3, np.round(after_late * 1e3, 3)
-    with pytest.raises(RuntimeError, match="ms .* must be within 0..100"):
-        sim.control.stall(0)
-
-
 def test_the_cycles_work_after_the_send_runs_below_the_client_loops_priority(sim):
     """At SCHED_FIFO 80 the simulator drains and sends; its requests and physics (0.2-0.5 ms a
     cycle) run at 79, so that a client loop at 80 (the default) woken on its core preempts them

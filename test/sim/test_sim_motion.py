@@ -656,6 +656,38 @@ def test_missed_cycles_whose_commands_could_not_run_are_told_from_silent_ones():
                 client.close()
 
 
+def test_a_cycle_the_simulators_own_late_state_cut_short_is_not_the_clients_miss():
+    """The controller simulated is never late: each state leaves its answer a period. When the
+    simulator sent a state late itself (its loop stopped at its wake-up: control `stall`, as a
+    vCPU freeze at its tick stops it), the next cycle's deadline left that answer less than a
+    period, and a cycle with no command then is excused (`excused_late_states`): not missed,
+    not logged, not a step of a run of misses. A client that has stopped answering: every other
+    armed cycle is missed."""
+    with SimProcess("xMate3", loss_threshold=100_000, extra_args=["--arm-timeout", "0.5"]) as sim:
+        sim.control.set_motor_power(True)
+        client = RawClient(sim)
+        with realtime():
+            try:
+                q0 = client.q(start(client, 0, 1))
+                drive(client, "joint", lambda t: q0, 50)  # armed; from here on, silent
+                time.sleep(0.05)
+                before = sim.control.status()
+                for _ in range(4):
+                    assert sim.control.stall(0.8) == pytest.approx(0.8)
+                    time.sleep(0.03)
+                after = sim.control.status()
+            finally:
+                client.close()
+    assert after["moving"] and not after["errors"], after["errors"]
+    b, a = before["counters"], after["counters"]
+    excused = a["excused_late_states"] - b["excused_late_states"]
+    missed = a["missed_cycles"] - b["missed_cycles"]
+    cycles = after["cycle"] - before["cycle"]
+    assert excused >= 4, (excused, missed, cycles)  # one per stall (more on a loaded host)
+    assert missed + excused == cycles, (missed, excused, cycles)
+    assert a["missed_cycles"] == sum(a[k] for k in MISS_CAUSES), a
+
+
 def test_silence_after_start_move_until_the_arm_timeout():
     with SimProcess("xMatePro3", loss_threshold=20, extra_args=["--arm-timeout", "1.2"]) as sim:
         sim.control.set_motor_power(True)
