@@ -37,7 +37,8 @@ from rci_driver.sim.tcp import CommandChannel, ControlChannel
 from rci_driver.sim.udp import UdpPort
 
 _GC_EVERY = 1000  # cycles between young-generation collections (done only with slack left)
-_LATE = 0.0005  # s: a wake-up this late moves the cycle's deadline past a prompt client's answer
+_LATE = 0.0005  # s: a wake-up this late moves the cycle's deadline past a prompt client's answer;
+# a state sent this late for its answer's deadline leaves the client less than its period
 _GC_SLACK = 0.0004  # s of the cycle that must remain to collect
 _PARENT_EVERY = 500  # cycles between checks that the parent (--parent-pid) still lives
 
