@@ -97,6 +97,12 @@ def realtime_child(pid: int) -> int | None:
     return None
 
 
+def sim_runs(client: dict, node: dict) -> list[tuple[str, dict]]:
+    """The run's three readings of the simulator (sim_figures), named as the report names them."""
+    return [("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
+            ("node", node["sim"])]
+
+
 class TopicProbe:
     """bench/topic_probe.py in a process of its own: the topics' samples, taken without an
     executor (one in this process, at 2 kHz, took 80 % of a core beside the node it measured)."""
@@ -469,8 +475,7 @@ def report(client: dict, node: dict, seconds: float, hogged: bool = False) -> No
         print(f"               node's own count: {last.cycles} motion cycles, {last.missed_cycles}"
               f" missed, longest run {last.longest_miss_run}, SCHED_FIFO "
               f"{last.realtime_scheduling}")
-    for name, d in (("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
-                    ("node", node["sim"])):
+    for name, d in sim_runs(client, node):
         print(f"sim, {name:<13} success {d['success']:.5f}  missed cycles {d['missed']} "
               f"({d['late']} while the simulator woke late, {d['silent']} with no command "
               f"arrived in time)  longest miss run {d['longest']}  executed {d['executed']}  "
@@ -551,10 +556,9 @@ def main() -> None:
           f"{os.getloadavg()[0]:.2f}, host steal: {s1 - s0:.2f} s during echo + client alone, "
           f"{s2 - s1:.2f} s during the node's phases")
     report(client, node, args.seconds, args.hog)
-    runs = [("baseline echo", client["echo_sim"]), ("client alone", client["sim"]),
-            ("node", node["sim"])]
     if before is not None:
-        for line in host_freezes.report_lines(runs, before, host_freezes.probe(args.freeze_probe)):
+        for line in host_freezes.report_lines(sim_runs(client, node), before,
+                                              host_freezes.probe(args.freeze_probe)):
             print(line)
 
 

@@ -137,7 +137,7 @@ def probe(seconds: float = 10.0, cpus: tuple[int, ...] | None = None) -> Probe:
     return p
 
 
-def _grid(before: Probe, after: Probe) -> Callable[[float], float] | None:
+def grid(before: Probe, after: Probe) -> Callable[[float], float] | None:
     """The grid's place as a function of time: the two probes' places (each found once), the
     drift between them linear; None when neither found one."""
     a, b = before.grid_phase(), after.grid_phase()
@@ -149,21 +149,15 @@ def _grid(before: Probe, after: Probe) -> Callable[[float], float] | None:
     return lambda t: (a + (0.0 if tb == ta else (t - ta) / (tb - ta)) * drift) % GRID_S
 
 
-def phase_at(before: Probe, after: Probe, t: float) -> float | None:
-    """The grid's place at time t (None: no grid)."""
-    grid = _grid(before, after)
-    return None if grid is None else grid(t)
-
-
 def at_freezes(misses: list, before: Probe, after: Probe) -> tuple[int, int] | None:
     """(missed cycles within WINDOW_S of a slot's end in the freeze grid, all missed cycles), or
     None without a grid. By chance (WINDOW_S[1] - WINDOW_S[0]) / GRID_S of them would be."""
-    grid = _grid(before, after)
-    if grid is None:
+    place = grid(before, after)
+    if place is None:
         return None
     near = 0
     for t, _cause in misses:
-        ph = grid(t)
+        ph = place(t)
         d = (t - ph + GRID_S / 2) % GRID_S - GRID_S / 2  # from the nearest slot
         near += WINDOW_S[0] <= d <= WINDOW_S[1]
     return near, len(misses)

@@ -57,7 +57,7 @@ def test_the_grid_drifts_linearly_between_the_probes():
     # 1 ms later at the second probe, 100 s on: half way, half a ms later
     before = probe([(0, 100.0500 + k * 0.1, 0.0012) for k in range(4)])
     after = probe([(0, 200.0510 + k * 0.1, 0.0012) for k in range(4)], 200.0)
-    assert hf.phase_at(before, after, 155.0) == pytest.approx(0.0505, abs=2e-5)
+    assert hf.grid(before, after)(155.0) == pytest.approx(0.0505, abs=2e-5)
     at_middle = [(155.0505 - 0.0005, "missed_silent")]
     assert hf.at_freezes(at_middle, before, after) == (1, 1)
 
