@@ -247,14 +247,15 @@ class ControlHandler:
         self.server.faults.pause_until = time.monotonic() + s
         return s
 
-    def op_stall(self, ms) -> float:
-        """Stop the simulator's loop for `ms` at its next wake-up, before it drains and sends,
-        as a host that stops its CPU then does (a vCPU freeze): the state goes out that late."""
-        s = float(ms) * 1e-3
-        if not 0.0 < s <= 0.1:
-            raise ValueError(f"ms {ms!r} must be within 0..100 (not 0)")
-        self.server.stall = s
-        return s * 1e3
+    def op_stall(self, ms) -> list[float]:
+        """Stop the simulator's loop for `ms` at its next wake-up (a list: at its next wake-ups,
+        one each), before it drains and sends, as a host that stops its CPU then does (a vCPU
+        freeze): the state goes out that late."""
+        each = [float(x) * 1e-3 for x in (ms if isinstance(ms, list) else [ms])]
+        if not 1 <= len(each) <= 10 or not all(0.0 < s <= 0.1 for s in each):
+            raise ValueError(f"ms {ms!r} must be within 0..100 (not 0), or 1-10 such")
+        self.server.stall = each
+        return [s * 1e3 for s in each]
 
     def op_drop_tcp(self) -> bool:
         return self.server.drop_tcp()
@@ -415,7 +416,7 @@ class SimControl:
     def pause_stream(self, seconds: float) -> float:
         return self.request("pause_stream", seconds=seconds)
 
-    def stall(self, ms: float) -> float:
+    def stall(self, ms: float | list[float]) -> list[float]:
         return self.request("stall", ms=ms)
 
     def drop_tcp(self) -> bool:

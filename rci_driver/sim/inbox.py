@@ -49,6 +49,11 @@ class CommandInbox:
         self._has_carry = False
         self._last_bytes = b""  # the last command run (arrival: copies of it are duplicates)
 
+    @property
+    def late_arrivals(self) -> int:
+        """Commands that came after this cycle's deadline, in its drain (they run in the next)."""
+        return self._carry_arrived
+
     def start_motion(self) -> None:
         """StartMove: commands are taken from now on; answers to the states before are stale."""
         self.open = True

@@ -169,9 +169,12 @@ class SimRobot:
             if self.moving:
                 if not answered:
                     self.executor.coast(self.ctrl)
-                if not answered and self.short_window and self.loss.armed:
-                    # a controller that is never late would have given the client its period:
-                    # not a miss (nor a sample of the success rate, nor a step of a miss run)
+                if not answered and self.short_window and inbox.late_arrivals \
+                        and self.loss.armed:
+                    # the client's answer came, after a deadline that left it less than its
+                    # period: a controller that is never late would have run it, so not a miss
+                    # (nor a sample of the success rate, nor a step of a miss run). A command
+                    # lost on the way, or a client that sent none, still misses.
                     self.counters["excused_late_states"] += 1
                 else:
                     v = self.loss.account(answered, self.cycle)

@@ -59,7 +59,7 @@ class SimServer:
         self.faults = Faults(options.seed)
         self.running = False
         self.reboot_until = 0.0
-        self.stall = 0.0  # s: control request 'stall', spent at the next wake-up
+        self.stall: list[float] = []  # s: control request 'stall', one per coming wake-up
         self.realtime = "not started"
         self._tick_params: tuple[os.sched_param, os.sched_param] | None = None  # (tick, send)
         self.gc_max_us = 0.0
@@ -177,8 +177,7 @@ class SimServer:
             while self.running:
                 self._wait_until(deadline)
                 if self.stall:  # before the send, as a freeze of this CPU at its tick
-                    time.sleep(self.stall)
-                    self.stall = 0.0
+                    time.sleep(self.stall.pop(0))
                 wake = time.monotonic()
                 # Commands first, then the new state: an answer to the state about to go out can
                 # then never arrive within this cycle's drain and crowd out the answer to the

@@ -657,34 +657,36 @@ def test_missed_cycles_whose_commands_could_not_run_are_told_from_silent_ones():
 
 
 def test_a_cycle_the_simulators_own_late_state_cut_short_is_not_the_clients_miss():
-    """The controller simulated is never late: each state leaves its answer a period. When the
-    simulator sent a state late itself (its loop stopped at its wake-up: control `stall`, as a
-    vCPU freeze at its tick stops it), the next cycle's deadline left that answer less than a
-    period, and a cycle with no command then is excused (`excused_late_states`): not missed,
-    not logged, not a step of a run of misses. A client that has stopped answering: every other
-    armed cycle is missed."""
+    """The controller simulated is never late: each state leaves its answer a period. The
+    simulator's loop stopped 1.2 ms at a wake-up (control `stall`, as a vCPU freeze at its tick
+    stops it): that state went out after the next cycle's deadline, and 30 ms more at the next
+    wake-up: the client's answer to it came (after that deadline) before the next drain. That
+    cycle is excused (`excused_late_states`): not missed, not logged. A client that sends
+    nothing, the same stalls: every armed cycle missed, none excused (a lost command or a dead
+    client is no less a miss for a late simulator)."""
     with SimProcess("xMate3", loss_threshold=100_000, extra_args=["--arm-timeout", "0.5"]) as sim:
         sim.control.set_motor_power(True)
         client = RawClient(sim)
         with realtime():
             try:
                 q0 = client.q(start(client, 0, 1))
-                drive(client, "joint", lambda t: q0, 50)  # armed; from here on, silent
-                time.sleep(0.05)
-                before = sim.control.status()
-                for _ in range(4):
-                    assert sim.control.stall(0.8) == pytest.approx(0.8)
-                    time.sleep(0.03)
-                after = sim.control.status()
+                drive(client, "joint", lambda t: q0, 50)
+                before = sim.control.status()["counters"]
+                assert sim.control.stall([1.2, 30.0]) == pytest.approx([1.2, 30.0])
+                drive(client, "joint", lambda t: q0, 100)  # answering each state at once
+                answered = sim.control.status()["counters"]
+                time.sleep(0.05)  # from here on, silent
+                silent0 = sim.control.status()
+                sim.control.stall([1.2, 30.0])
+                time.sleep(0.1)
+                silent1 = sim.control.status()
             finally:
                 client.close()
-    assert after["moving"] and not after["errors"], after["errors"]
-    b, a = before["counters"], after["counters"]
-    excused = a["excused_late_states"] - b["excused_late_states"]
-    missed = a["missed_cycles"] - b["missed_cycles"]
-    cycles = after["cycle"] - before["cycle"]
-    assert excused >= 4, (excused, missed, cycles)  # one per stall (more on a loaded host)
-    assert missed + excused == cycles, (missed, excused, cycles)
+    assert answered["excused_late_states"] - before["excused_late_states"] >= 1, answered
+    b, a = silent0["counters"], silent1["counters"]
+    assert a["excused_late_states"] == b["excused_late_states"], a
+    assert a["missed_cycles"] - b["missed_cycles"] == silent1["cycle"] - silent0["cycle"]
+    assert silent1["moving"] and not silent1["errors"], silent1["errors"]
     assert a["missed_cycles"] == sum(a[k] for k in MISS_CAUSES), a
 
 
