@@ -85,6 +85,7 @@ __all__ = ["KIND_OF_CONTROLLER", "CallbackController", "CartesianTarget", "Contr
            "CycleStats", "LoopConfig", "LoopPolicy", "MotionFinished", "OutputKind", "RealtimeLoop"]
 
 
+SHIFT_STATES = 4  # states in a row later than a quarter period that move the arrival grid
 PASSED_OVER = 4  # states a late cycle's catch-up keeps for on_unanswered until after its send
 
 
@@ -629,10 +630,24 @@ class RealtimeLoop:
         self.stats.add(time.perf_counter_ns() - m.t_state)
         # the arrival grid the spin is timed by (RealtimeLoop._receive_next): a state that came
         # before its place on it moves it there, a later one by 1/64 of its lateness (so a
-        # controller whose clock runs slow is followed, and one late state hardly counts)
+        # controller whose clock runs slow is followed, and one late state hardly counts);
+        # SHIFT_STATES in a row later than a quarter period: the stream has moved (a
+        # controller that skipped periods, as the simulator does when its host froze it), and
+        # the grid moves by the least lateness among them (a receipt is late by the wake-up
+        # too: the least late is the nearest to the arrivals)
         due = m.t_due + (m.mid - m.due_id) * m.cycle_ns
         late = m.t_state - due
-        m.t_due = m.t_state if late < 0 or m.due_id < 0 else due + (late >> 6)
+        if late < 0 or m.due_id < 0:
+            m.t_due, m.shifted = m.t_state, 0
+        elif late > m.shift_ns:
+            m.least_late = late if m.shifted == 0 else min(late, m.least_late)
+            m.shifted += 1
+            if m.shifted < SHIFT_STATES:
+                m.t_due = due + (late >> 6)
+            else:
+                m.t_due, m.shifted = due + m.least_late, 0
+        else:
+            m.t_due, m.shifted = due + (late >> 6), 0
         m.due_id = m.mid
         if m.joint_fast:
             self._warm_q = shaped

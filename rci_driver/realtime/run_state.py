@@ -16,7 +16,8 @@ class RunState:
 
     __slots__ = ("controller", "kind", "shaper", "shape", "joint_fast", "cycle", "spin_lead",
                  "spin_end", "lost_ns", "lost_waits", "waits", "late_budget_ns", "behind_ns",
-                 "t_state", "cycle_ns", "t_due", "due_id", "last_id", "mid", "steps",
+                 "t_state", "cycle_ns", "t_due", "due_id", "shift_ns", "shifted", "least_late",
+                 "last_id", "mid", "steps",
                  "psi", "finishing", "seen_move", "late_run", "late_ns", "target", "failed",
                  "ahead_ok", "ahead", "ready", "max_steps", "coast_ns")
 
@@ -46,6 +47,9 @@ class RunState:
         # by RealtimeLoop._account); the spin starts `spin` before the next state's place
         self.t_due = self.t_state
         self.due_id = -1  # none yet: the first state sets the grid
+        self.shift_ns = self.cycle_ns >> 2  # later than this on the grid: maybe a moved stream
+        self.shifted = 0  # states in a row later than shift_ns
+        self.least_late = 0  # the least lateness among them
         self.last_id = last_id
         self.mid = self.last_id
         self.steps = 0

@@ -590,6 +590,22 @@ def test_the_spin_is_timed_by_the_arrival_grid_not_by_a_late_state():
     assert abs(link.spin_from[25] - grid[25]) < 0.0002, link.spin_from[25] - grid[25]
 
 
+def test_a_stream_that_moved_moves_the_spin_after_a_few_states():
+    """From the 15th state on every state comes 2 ms later (a controller that skipped two
+    periods, as the simulator does when its host froze it: its ids go on by one a cycle). After
+    SHIFT_STATES of them the spin starts `spin` before the moved places; followed by 1/64 of
+    the lateness a state, it would still start ~1.7 ms early at the 25th (and wait asleep for
+    each state, on a halted CPU, for a hundred cycles)."""
+    shift, spin = 0.002, 0.00015
+    link = TimedLink(states=40, late_at={k: shift for k in range(15, 41)})
+    loop = RealtimeLoop(link, SPEC, LoopConfig(late_budget=10.0, lost_timeout=60.0, spin=spin))
+    with pytest.raises(ScriptEnded):
+        loop.run(joint_controller())
+    for k in (25, 35):
+        moved = link.t0 + k * 1e-3 + shift - spin
+        assert abs(link.spin_from[k] - moved) < 0.0002, (k, link.spin_from[k] - moved)
+
+
 def test_a_late_state_is_busy_polled_for_up_to_late_spin_then_waited_for_asleep():
     """A receive that starts after the spin's start (the state is late; here after a short
     state timeout) spins at once, without the warm-up, until late_spin past the state's place;
