@@ -51,6 +51,7 @@ from bench_loop import (  # noqa: E402
     TARGET_US,
     hog,
     percentiles_us,
+    recovered,
     run_baseline,
     sim_figures,
     target_checks,
@@ -61,6 +62,7 @@ os.environ.update(ros_env())
 
 from rci_driver.client.robot import Robot  # noqa: E402
 from rci_driver.controllers import run as control  # noqa: E402
+from rci_driver.errors import RciError  # noqa: E402
 from rci_driver.realtime.idle_poll import IdlePoll  # noqa: E402
 from rci_driver.scheduling import host_steal_s  # noqa: E402
 from rci_driver.sim import SimProcess  # noqa: E402
@@ -248,8 +250,12 @@ def run_client(model: str, seconds: float, priority: int, spin_us: float | None 
             responses, moves = [], 0
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
-                control.move_j(robot, qa if moves % 2 == 0 else qb, 0.3, config=config,
-                               priority=priority)
+                try:
+                    control.move_j(robot, qa if moves % 2 == 0 else qb, 0.3, config=config,
+                                   priority=priority)
+                except RciError as e:  # a stopped move is a figure of the run, not its end
+                    print(f"client alone: move {moves} stopped: {e}", flush=True)
+                    recovered(robot)
                 s = robot.last_loop.stats
                 responses.append(s.response_ns[: min(s.count, len(s.response_ns))].copy())
                 moves += 1
